@@ -1,4 +1,4 @@
-"""Does a Vid2Robot checkpoint use its prompt? Collapse diagnostics on real episodes, printed as ratios.
+"""Does a Vid2Robot checkpoint use its prompt and its camera? Collapse diagnostics on real episodes, as ratios.
 
     python benchmarks/prompt_dependence.py runs/v2r/checkpoints/step_000400 --data data/paper9
 
@@ -9,7 +9,10 @@ last frame included) and prints:
   (1.0 for both = the embeddings have collapsed to a constant);
 - how far the action logits move when only the prompt changes (same state frames), against their spread
   over bins: near 0 = the policy ignores the prompt and can only predict the average action over tasks;
-- the first step's predicted (gx, gy, gz) bins per prompt (128 = no motion).
+- the first step's predicted (gx, gy, gz) bins per prompt (128 = no motion);
+- how far the action logits move when only the state changes (eight timesteps of one robot episode per task,
+  its own task's other video as the prompt), against the same spread: near 0 = the policy ignores its camera and
+  acts open-loop.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import torch.nn.functional as F
 
 from v2r.checkpoint import load_checkpoint
 from v2r.data.episodes import load_dataset
+from v2r.data.clip import state_window
 from v2r.data.loader import FrameCache
 
 
@@ -60,10 +64,18 @@ def main() -> None:
         change = (logits - logits.mean(0)).abs().mean().item()
         spread = logits.std(-1).mean().item()
         bins = logits.argmax(-1)[:, 0, 1:4]
+        state_ratios = []
+        for i in range(n):
+            robot = np.asarray(frames_of(ids[i]))
+            steps = np.linspace(0, len(robot) - 1, 8).round().astype(int)
+            windows = np.stack([robot[state_window(int(t), m.state_frames)] for t in steps])
+            s = model.action_logits(model.encode_images(torch.from_numpy(windows)), z[i + n : i + n + 1].expand(len(steps), -1, -1)).float()
+            state_ratios.append((s - s.mean(0)).abs().mean().item() / s.std(-1).mean().item())
     print(f"{args.checkpoint}: {n} tasks, 2 prompt videos each")
     print(f"VVCL cosine similarity: same task {same:.4f}, different tasks {different:.4f}")
     print(f"action logits: change with the prompt {change:.4f}, spread over bins {spread:.4f}, ratio {change / spread:.4f}")
     print("first-step (gx, gy, gz) bins per prompt:", " ".join(f"{tuple(b)}" for b in bins.tolist()))
+    print(f"action logits: change with the state / spread over bins, per task: {' '.join(f'{r:.4f}' for r in state_ratios)}; mean {np.mean(state_ratios):.4f}")
 
 
 if __name__ == "__main__":

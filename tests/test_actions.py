@@ -47,3 +47,45 @@ def test_ranges_are_data():
         ActionSpace(low=(0.0,) * 11, high=(0.0,) * 11)
     with pytest.raises(ValueError):
         ActionSpace().to_bins(np.zeros(7))
+
+
+def _loop_expectation(logits: torch.Tensor, space: ActionSpace) -> np.ndarray:
+    """Slow reference: Σ_k p_k · centre_k per dimension, argmax for mode and closedness."""
+    p = logits.double().softmax(-1).numpy()
+    out = np.zeros(logits.shape[:-1])
+    for idx in np.ndindex(*logits.shape[:-2]):
+        for a in range(ACTION_DIM):
+            if a in (0, 7):
+                out[idx + (a,)] = space.from_bins(np.eye(ACTION_DIM, dtype=np.int64)[a] * int(np.argmax(p[idx + (a,)])))[a]
+                continue
+            lo, hi = space.low[a], space.high[a]
+            out[idx + (a,)] = sum(p[idx + (a, k)] * (lo + (k + 0.5) / space.bins * (hi - lo)) for k in range(space.bins))
+    return out
+
+
+def test_expectation_decoding_matches_a_loop_and_argmax_gives_bin_centres():
+    from v2r.actions import decode_logits
+
+    space = ActionSpace(bins=16)
+    logits = torch.randn(2, 3, ACTION_DIM, 16, generator=torch.Generator().manual_seed(0)) * 2
+    out = decode_logits(logits, space, "expectation")
+    np.testing.assert_allclose(out["actions"].numpy(), _loop_expectation(logits, space), atol=1e-5)
+    plain = decode_logits(logits, space, "argmax")
+    assert torch.equal(plain["bins"], logits.argmax(-1)) and torch.equal(out["bins"], plain["bins"])
+    assert torch.equal(plain["actions"], space.from_bins(logits.argmax(-1)))
+    with pytest.raises(ValueError, match="decoding"):
+        decode_logits(logits, space, "mode")
+
+
+def test_an_unsure_policy_moves_under_expectation_and_stands_still_under_argmax():
+    # The failure argmax decoding showed: "no motion" is the single most likely bin, but most of the mass says +x.
+    from v2r.actions import decode_logits
+
+    space = ActionSpace()
+    p = torch.full((ACTION_DIM, space.bins), 1e-6)
+    p[:, 128] = 0.3  # no motion (every dimension, so mode and closedness have a clear argmax too)
+    p[1, 200:240] = 0.7 / 40  # gx: +2.8 … +4.4 cm, each bin less likely than "no motion"
+    out = {d: decode_logits(p.log(), space, d)["actions"] for d in ("argmax", "expectation")}
+    assert abs(out["argmax"][1]) < space.bin_width[1]
+    assert 0.02 < out["expectation"][1] < 0.04
+    assert out["expectation"][7] == out["argmax"][7] and out["expectation"][0] == out["argmax"][0]

@@ -153,3 +153,5 @@ def test_bcz_trains_with_its_published_schedule_unless_told_otherwise():
     told = train_config(policy="bcz", batch_size=32, lr=1e-3, extra_train={"warmup_steps": 7})
     assert (told.lr, told.final_lr, told.warmup_steps) == (1e-3, 1e-3, 7)
     assert train_config(policy="vid2robot").lr == TINY.train.lr  # Vid2Robot keeps the preset's
+    # Only Vid2Robot has a terminate action whose final step is worth oversampling
+    assert own.final_step_fraction == 0.0 and train_config(policy="vid2robot").final_step_fraction == TINY.train.final_step_fraction > 0

@@ -170,3 +170,24 @@ def test_bf16_weights_for_inference():
         assert torch.equal(out["bins"], plain.act(plain_episode, frame)["bins"])
     assert out["bins"].shape == (m.horizon, 11) and out["actions"].dtype == torch.float32
     assert prepare_for_inference(make_model(), "auto")[1] == "fp32"  # narrow models run fastest in fp32
+
+
+def test_decoding_is_chosen_at_inference_time():
+    from v2r.actions import decode_logits
+    from v2r.errors import UserError
+    from v2r.rollout import prepare_for_inference
+
+    m = MICRO.model
+    g = torch.Generator().manual_seed(4)
+    prompt = torch.randint(0, 256, (m.prompt_frames, m.image_size, m.image_size, 3), generator=g, dtype=torch.uint8)
+    state = torch.randint(0, 256, (m.state_frames, m.image_size, m.image_size, 3), generator=g, dtype=torch.uint8)
+    model = make_model()
+    assert model.decoding == "expectation"
+    model, _ = prepare_for_inference(model, "fp32", decoding="argmax")
+    out = model.predict(prompt, state)
+    assert torch.equal(out["actions"], model.action_space.from_bins(out["bins"]))
+    model.decoding = "expectation"
+    logits = model.action_logits(model.encode_images(state[None]), model.prompt_resampler(model.encode_images(prompt[None])))[0]
+    torch.testing.assert_close(model.predict(prompt, state)["actions"], decode_logits(logits, model.action_space)["actions"])
+    with pytest.raises(UserError, match="--decoding"):
+        prepare_for_inference(make_model(), "fp32", decoding="median")

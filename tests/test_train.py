@@ -214,3 +214,19 @@ def test_resume_takes_unspecified_options_from_the_checkpoint(data, tmp_path):
         train(TrainOptions(data=data, out=tmp_path, steps=3, lr=1e-4, resume=True, cache_dir=data / "cache"))
     with pytest.raises(UserError, match="preset"):
         train(TrainOptions(data=data, out=tmp_path, steps=3, preset="paper", resume=True, cache_dir=data / "cache"))
+
+
+def test_training_batches_oversample_the_terminate_step_and_validation_stays_uniform(data, tmp_path):
+    from v2r.data.episodes import load_dataset
+    from v2r.train import Dist, _data
+
+    config = SMALL.replace(train={"final_step_fraction": 0.6, "val_fraction": 0.4})
+    dataset = load_dataset(data)
+    space = ActionSpace.from_dict(dataset.meta["action_space"])
+    train_loader, val_loader, *_ = _data(_opts(data, tmp_path, config=config), config, space, dataset, Dist())
+
+    def terminate_share(loader):  # first target of each sample is the terminate action = its final step
+        return torch.cat([loader.batch(s)["actions"][..., 0, 0].flatten() == 0 for s in range(20)]).float().mean().item()
+
+    assert terminate_share(train_loader) > 0.55  # 0.6 + the uniform 1 in ~10 of the rest
+    assert terminate_share(val_loader) < 0.25  # episodes of 6–14 steps, drawn uniformly

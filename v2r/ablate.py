@@ -30,7 +30,7 @@ def run_ablation(
     data: Path, variants: list[str], *, out: Path, steps: int | None, trials: int, evaluators: int = 3,
     preset: str = "tiny", batch_size: int | None = None, warmup_steps: int | None = None, mixture: str | None = None,
     seed: int = 0, prompts: tuple[str, ...] = ("human",),
-    workers: int = 1, max_steps: int = 120, tasks: list[str] | None = None, config=None, console=None, progress=None,
+    workers: int = 1, max_steps: int = 120, decoding: str | None = None, tasks: list[str] | None = None, config=None, console=None, progress=None,
 ) -> dict:
     """Train ``full`` and each variant (resuming any that exist under ``out``), evaluate all of them on the same
     scenes and prompts → {"protocol", "variants": [{variant, mean, std, per_evaluator, ...}], "checkpoints", "tables"}.
@@ -61,7 +61,7 @@ def run_ablation(
     reports = []
     for e in range(evaluators):
         report = run_evaluation(paths, suite="paper9", sources=list(prompts), trials=trials, seed=1000 * seed + e, tasks=tasks,
-                                workers=workers, max_steps=max_steps, progress=progress)
+                                workers=workers, max_steps=max_steps, decoding=decoding, progress=progress)
         reports.append(report["tables"]["success"])
         for name, path in checkpoints.items():
             rs = [r["success"] for r in report["records"] if r["checkpoint"] == path]
@@ -75,7 +75,8 @@ def run_ablation(
     return {
         "protocol": {"data": str(data), "preset": config.preset if config else preset, "steps": steps, "batch_size": batch_size,
                      "warmup_steps": warmup_steps, "mixture": mixture, "seed": seed, "evaluators": evaluators,
-                     "trials": trials, "prompts": list(prompts), "suite": "paper9", "tasks": tasks or "all 9"},
+                     "trials": trials, "prompts": list(prompts), "suite": "paper9", "tasks": tasks or "all 9",
+                     "decoding": report["protocol"]["decoding"]},
         "variants": rows,
         "checkpoints": checkpoints,
         "tables": reports,

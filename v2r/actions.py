@@ -107,3 +107,47 @@ def make_action(
 ) -> np.ndarray:
     """One 11-d action for a stationary base; ``delta_rot`` is (θxy, θyz, θzx)."""
     return np.array([float(mode), *delta_pos, *delta_rot, closedness, 0.0, 0.0, 0.0], dtype=np.float32)
+
+
+# ---- decoding the policy's bin distributions into an action ----------------------------------------------
+DECODINGS = ("expectation", "argmax")
+DEFAULT_DECODING = "expectation"
+# Dimensions that are switches rather than quantities: mode is categorical, and closedness is 0 or 1 in every
+# demonstration (the mean of an unsure gripper is a half-closed one that holds nothing).
+ARGMAX_ALWAYS = (ACTION_NAMES.index("mode"), ACTION_NAMES.index("closedness"))
+
+
+def resolve_decoding(decoding: str | None) -> str:
+    """A ``--decoding`` value → the decoding to use: None is the default; an unknown name is a ``UserError``."""
+    from v2r.errors import UserError
+
+    if decoding is None:
+        return DEFAULT_DECODING
+    if decoding not in DECODINGS:
+        raise UserError(f"--decoding {decoding!r}: choose {' or '.join(DECODINGS)}")
+    return decoding
+
+
+def decode_logits(logits: torch.Tensor, space: ActionSpace, decoding: str = DEFAULT_DECODING) -> dict[str, torch.Tensor]:
+    """Bin logits (..., 11, bins) → ``bins`` (..., 11), the argmax bins, and ``actions`` (..., 11), the action.
+
+    ``argmax`` is the paper's: each dimension's most likely bin centre. ``expectation`` (the default) takes the
+    mean of each motion dimension's bin distribution instead and keeps argmax for mode and closedness. Why: the
+    experts' speeds spread a moving step over dozens of bins, so while the policy is unsure of the speed its
+    single most likely bin is "no motion" (bin 128 holds 21–27% of the position targets) and argmax stands
+    still, whereas the mean moves the way the demonstrations moved (README, "Decoding").
+    """
+    if decoding not in DECODINGS:
+        raise ValueError(f"unknown decoding {decoding!r}; choose one of: {', '.join(DECODINGS)}")
+    logits = logits.float()
+    bins = logits.argmax(-1)
+    actions = space.from_bins(bins)
+    if decoding == "expectation":
+        lo = torch.tensor(space.low, dtype=torch.float32, device=logits.device)
+        hi = torch.tensor(space.high, dtype=torch.float32, device=logits.device)
+        centres = (torch.arange(space.bins, dtype=torch.float32, device=logits.device) + 0.5) / space.bins
+        mean = lo + (logits.softmax(-1) @ centres) * (hi - lo)
+        keep = torch.zeros(ACTION_DIM, dtype=torch.bool, device=logits.device)
+        keep[list(ARGMAX_ALWAYS)] = True
+        actions = torch.where(keep, actions, mean)
+    return {"bins": bins, "actions": actions}

@@ -48,6 +48,8 @@ def user_errors(fn):
     return wrapper
 
 
+DECODING_HELP = "Vid2Robot's bins → action: expectation (the default: mean of each motion dimension's bins) or argmax (the paper's)."
+
 @app.command()
 @user_errors
 def info(
@@ -259,6 +261,7 @@ def rollout(
     max_steps: int = typer.Option(120, help="Control steps in all (5 Hz by default)."),
     out: Path = typer.Option(Path("out/rollout"), help="Directory for rollout.mp4 and result.json."),
     precision: str = typer.Option("auto", help="auto (measured best per model width), fp32 or bf16."),
+    decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
 ) -> None:
     """Run a checkpoint in PyBullet, prompted by a video, until the policy terminates.
 
@@ -283,12 +286,12 @@ def rollout(
     model, config, _, meta = load_checkpoint(path)
     m = config.model
     prompts = [load_prompt(p, n=m.prompt_frames, size=m.image_size) for p in prompt]
-    model, precision = prepare_for_inference(model, precision)
+    model, precision = prepare_for_inference(model, precision, decoding=decoding)
     data = meta.get("data", {})
     render_size, control_hz = int(data.get("image_size", 128)), float(data.get("control_hz", 5.0))
     with Env(task, scene_seed, render_size, control_hz=control_hz) as env, console.status(f"rolling out {path.name} on {task or 'all objects'}"):
         result = run_rollout(model, env, prompts, max_steps=max_steps)
-    summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision})
+    summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision, "decoding": decoding})
     verdict = ""
     if "success" in summary:
         reached = [k for k, v in summary["milestones"].items() if v]
@@ -311,6 +314,7 @@ def eval_command(
     workers: int = typer.Option(1, help="Parallel processes."),
     max_steps: int = typer.Option(120, help="Control steps per rollout."),
     precision: str = typer.Option("auto", help="auto, fp32 or bf16."),
+    decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Where the report goes (default: OUT/eval_<suite>.json)."),
     out: Path = typer.Option(Path("out/eval"), help="Directory for the report, the bar chart and a few rollout videos per task."),
     videos: bool = typer.Option(True, help="Save the first two rollouts of every task and prompt source as MP4s."),
@@ -348,7 +352,7 @@ def eval_command(
             bar.update(job, advance=1, rate=f"success so far {done['ok']}/{done['all']}")
 
         report = run_evaluation(checkpoints, suite=suite, sources=sources, trials=trials, seed=seed, tasks=task, workers=workers,
-                                max_steps=max_steps, precision=precision, video_dir=str(out / "videos") if videos else None, progress=advance)
+                                max_steps=max_steps, precision=precision, decoding=decoding, video_dir=str(out / "videos") if videos else None, progress=advance)
     print_tables(report, console)
     json_path = json_out or out / f"eval_{suite}.json"
     write_report(report, json_path)
@@ -376,6 +380,7 @@ def ablate(
     prompts: str = typer.Option("human", help="Prompt sources, comma-separated."),
     seed: int = typer.Option(0, help="Training and evaluation seed."),
     workers: int = typer.Option(1, help="Parallel evaluation processes."),
+    decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
 ) -> None:
     """The auxiliary-loss ablation (paper Fig. 8): train variants, evaluate, compare.
 
@@ -398,7 +403,7 @@ def ablate(
         raise UserError("name at least one variant to compare with the full model: --no-aux, --no-tcc, --no-vvcl, --no-vtcl")
     report = run_ablation(data, variants, out=out, steps=steps, trials=trials, evaluators=evaluators, preset=preset, batch_size=batch_size,
                           warmup_steps=warmup_steps, mixture=mixture, seed=seed,
-                          prompts=tuple(s.strip() for s in prompts.split(",") if s.strip()), workers=workers, console=console)
+                          prompts=tuple(s.strip() for s in prompts.split(",") if s.strip()), workers=workers, decoding=decoding, console=console)
     print_ablation(report, console)
     write_report(report, out / "ablation.json")
     ablation_chart(report, out / "ablation.png")
@@ -412,6 +417,7 @@ def serve(
     host: str = typer.Option("127.0.0.1", help="Interface to listen on (0.0.0.0 for every interface)."),
     port: int = typer.Option(8000, help="TCP port."),
     precision: str = typer.Option("auto", help="auto (bf16 for wide models, fp32 for narrow ones), fp32 or bf16."),
+    decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
     device: str = typer.Option("cpu", help="cpu or cuda."),
 ) -> None:
     """Serve a policy to a robot client over a websocket (openpi's protocol).
@@ -436,7 +442,7 @@ def serve(
 
     path = checkpoint or DEFAULT_CHECKPOINT
     model, config, _, _ = load_checkpoint(path, device=device)
-    server = PolicyServer(PolicyRunner(model, precision=precision, device=device), host, port, log=lambda msg: console.log(msg))
+    server = PolicyServer(PolicyRunner(model, precision=precision, device=device, decoding=decoding), host, port, log=lambda msg: console.log(msg))
     console.print(f"serving {path} ({config.preset}, {type(model).__name__}) on ws://{host}:{port}  (health: http://{host}:{port}/healthz; Ctrl-C stops)")
     try:
         asyncio.run(server.serve())

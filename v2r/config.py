@@ -95,6 +95,10 @@ class TrainConfig:
     betas: tuple[float, float] = (0.9, 0.999)
     grad_clip: float = 1.0
     mixture: tuple[tuple[str, float], ...] = (("robot", 0.9), ("hindsight", 0.05), ("colocated", 0.05))
+    # Not in the paper: the share of training timesteps drawn at an episode's last step, where the expert
+    # terminates. Uniform draws put it at 1 in ~40 steps, too rare for a small model to learn when to stop
+    # (README, "Learning to terminate"); validation batches always stay uniform.
+    final_step_fraction: float = 0.0
     # Bookkeeping of `v2r train` (not in the paper): held-out share of episodes, and intervals in steps.
     val_fraction: float = 0.1
     val_batches: int = 4  # fixed validation batches, the same at every evaluation
@@ -190,7 +194,12 @@ TINY = Config(
         text_depth=1,
         text_tower="frozen",  # a learned tower stayed collapsed with the video side on this budget (README)
     ),
-    train=TrainConfig(steps=20_000, batch_size=64, timesteps_per_pair=4, lr=5e-4, final_lr=1e-5, warmup_steps=500, weight_decay=0.05),
+    # The paper's TCC regresses raw frame indices: on the shared image encoder its gradient measured 84× the
+    # action loss's, so clipping the total left φ nothing of the action loss and the policy ignored its camera
+    # (README, "TCC's scale"). Indices in [0, 1], the TCC authors' own default, bring it to 2–4×.
+    losses=LossConfig(tcc_normalize_indices=True),
+    train=TrainConfig(steps=20_000, batch_size=64, timesteps_per_pair=4, lr=5e-4, final_lr=1e-5, warmup_steps=500, weight_decay=0.05,
+                      final_step_fraction=0.1),
     bcz=BCZConfig(base_width=24, embed_dim=128),
 )
 

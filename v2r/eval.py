@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from v2r.actions import resolve_decoding
 from v2r.errors import UserError
 from v2r.seeds import eval_seed
 
@@ -92,7 +93,7 @@ def make_prompt_video(trial: Trial, image_size: int) -> np.ndarray:
 _MODELS: dict = {}
 
 
-def _init_worker(checkpoints: list[str], threads: int, precision: str) -> None:
+def _init_worker(checkpoints: list[str], threads: int, precision: str, decoding: str) -> None:
     import torch
 
     from v2r.checkpoint import load_checkpoint
@@ -101,7 +102,7 @@ def _init_worker(checkpoints: list[str], threads: int, precision: str) -> None:
     torch.set_num_threads(threads)
     for path in checkpoints:
         model, config, space, meta = load_checkpoint(path)
-        _MODELS[path] = (prepare_for_inference(model, precision)[0], config, space, meta)
+        _MODELS[path] = (prepare_for_inference(model, precision, decoding=decoding)[0], config, space, meta)
 
 
 def _run_trial(args: tuple) -> list[dict]:
@@ -146,12 +147,13 @@ def model_label(path: str, meta: dict, policy: str) -> str:
 
 def run_evaluation(
     checkpoints: list[str], *, suite: str, sources: list[str], trials: int, seed: int, tasks: list[str] | None = None, workers: int = 1,
-    max_steps: int = 120, precision: str = "auto", video_dir: str | None = None, progress=None,
+    max_steps: int = 120, precision: str = "auto", decoding: str | None = None, video_dir: str | None = None, progress=None,
 ) -> dict:
     """Roll every checkpoint out on every trial → {"protocol", "models", "tables", "records"}. A policy that
     never terminates (BC-Z) runs the full ``max_steps``, as the paper ran it."""
     from v2r.checkpoint import read_checkpoint_meta
 
+    decoding = resolve_decoding(decoding)
     metas = [read_checkpoint_meta(c) for c in checkpoints]  # fail early, with a clear message, on a bad path
     render = {int(m.get("data", {}).get("image_size", 128)) for m in metas}
     hz = {float(m.get("data", {}).get("control_hz", 5.0)) for m in metas}
@@ -164,11 +166,11 @@ def run_evaluation(
     workers = max(1, min(workers, len(jobs)))
     threads = max(1, (os.cpu_count() or 1) // workers)
     if workers == 1:
-        _init_worker(checkpoints, threads, precision)
+        _init_worker(checkpoints, threads, precision, decoding)
         iterator = map(_run_trial, jobs)
         pool = None
     else:
-        pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(checkpoints, threads, precision))
+        pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(checkpoints, threads, precision, decoding))
         iterator = pool.imap_unordered(_run_trial, jobs)
     try:
         for batch in iterator:
@@ -185,7 +187,7 @@ def run_evaluation(
     records.sort(key=lambda r: (checkpoints.index(r["checkpoint"]), r["task"], r["source"], r["index"]))
     return {
         "protocol": {"suite": suite, "tasks": sorted({t.task for t in plan}), "sources": sources if suite != "no-prompt" else ["blank"], "trials": trials, "seed": seed,
-                     "max_steps": max_steps, "image_size": render_size, "control_hz": control_hz},
+                     "max_steps": max_steps, "image_size": render_size, "control_hz": control_hz, "decoding": decoding},
         "models": [labels[c] for c in checkpoints],
         "tables": summarize(records, suite),
         "records": records,

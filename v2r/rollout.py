@@ -22,18 +22,26 @@ from v2r.data.prompt import square_resize
 DEFAULT_MAX_STEPS = 120  # 24 s at 5 Hz: every scripted expert finishes well within it
 
 
-def prepare_for_inference(model: torch.nn.Module, precision: str = "auto", *, pack: bool = True) -> tuple[torch.nn.Module, str]:
+def prepare_for_inference(
+    model: torch.nn.Module, precision: str = "auto", *, pack: bool = True, decoding: str | None = None
+) -> tuple[torch.nn.Module, str]:
     """Put a loaded policy in eval mode at the precision it will run at → (model, the precision chosen).
 
     bf16 casts the weights themselves, once: autocast casts every weight again at every control step (paper
     preset, cached step: 10.7 Hz with bf16 weights, 10.0 Hz under autocast). ``auto`` picks bf16 for wide models and
     fp32 for narrow ones, as measured by benchmarks/control_rate.py (at width 128 the matrices are too small
     for AMX to pay off). On a CPU, bf16 also packs every linear layer's weight once (``pack``, see
-    ``PackedLinear``). The model is for inference only afterwards: do not train, move or save it."""
+    ``PackedLinear``). ``decoding`` sets how a Vid2Robot policy turns its bin logits into actions
+    (``v2r.actions.decode_logits``; None: the default, ``expectation``); a regression policy (BC-Z) has nothing to decode.
+    The model is for inference only afterwards: do not train, move or save it."""
+    from v2r.actions import resolve_decoding
     from v2r.errors import UserError
 
     if precision not in ("auto", "fp32", "bf16"):
         raise UserError(f"--precision {precision!r}: choose auto, fp32 or bf16")
+    decoding = resolve_decoding(decoding)
+    if hasattr(model, "decoding"):
+        model.decoding = decoding
     if precision == "auto":
         width = getattr(model.config.model, "width", 0) if type(model).__name__ == "Vid2Robot" else 0
         precision = "bf16" if width >= 384 else "fp32"

@@ -125,11 +125,11 @@ class Session:
 class PolicyRunner:
     """A loaded policy plus the preprocessing a raw request needs; thread-safe (one inference at a time)."""
 
-    def __init__(self, model: torch.nn.Module, precision: str = "auto", device: str = "cpu"):
+    def __init__(self, model: torch.nn.Module, precision: str = "auto", device: str = "cpu", decoding: str | None = None):
         from v2r.rollout import prepare_for_inference
 
         self.device = torch.device(device)
-        self.model, self.precision = prepare_for_inference(model.to(self.device), precision)
+        self.model, self.precision = prepare_for_inference(model.to(self.device), precision, decoding=decoding)
         self.lock = threading.Lock()
         m = model.config.model
         self.size, self.prompt_frames = m.image_size, m.prompt_frames
@@ -140,6 +140,7 @@ class PolicyRunner:
             "server": "v2r",
             "policy": type(self.model).__name__,
             "precision": self.precision,
+            "decoding": getattr(self.model, "decoding", None),
             "preset": self.model.config.preset,
             "image_size": m.image_size,
             "prompt_frames": m.prompt_frames,

@@ -105,10 +105,11 @@ def requested_config(opts: TrainOptions, base: Config | None = None) -> Config:
     if opts.mixture is not None:
         train["mixture"] = parse_mixture(opts.mixture)
     if opts.policy == "bcz" and base is None and opts.config is None:
-        # BC-Z trains with its own published optimiser unless the command line says otherwise
+        # BC-Z trains with its own published optimiser unless the command line says otherwise, and samples
+        # timesteps uniformly: it has no terminate action, so there is no final step to learn.
         from v2r.model.bcz import published_schedule
 
-        own = published_schedule(train.get("batch_size", config.train.batch_size))
+        own = {**published_schedule(train.get("batch_size", config.train.batch_size)), "final_step_fraction": 0.0}
         if "lr" in train:
             own["final_lr"] = train["lr"]
         train = {**own, **train}
@@ -116,6 +117,8 @@ def requested_config(opts: TrainOptions, base: Config | None = None) -> Config:
     t = config.train
     if t.steps < 1 or t.batch_size < 1 or t.timesteps_per_pair < 1:
         raise UserError(f"steps, batch size and timesteps per pair must be ≥ 1 (got {t.steps}, {t.batch_size}, {t.timesteps_per_pair})")
+    if not 0 <= t.final_step_fraction < 1:
+        raise UserError(f"final_step_fraction must be in [0, 1), got {t.final_step_fraction}")
     if t.batch_size % t.timesteps_per_pair:
         raise UserError(f"--batch-size {t.batch_size} is not a multiple of the {t.timesteps_per_pair} timesteps per pair")
     return config
@@ -458,7 +461,7 @@ def _data(opts: TrainOptions, config: Config, action_space: ActionSpace, dataset
     if pairs % dist_info.world_size:
         raise UserError(f"--batch-size {t.batch_size} gives {pairs} pairs, which do not split over {dist_info.world_size} processes")
     common = dict(pairs_per_batch=pairs, samples_per_pair=t.timesteps_per_pair, seed=opts.seed, rank=dist_info.rank, world_size=dist_info.world_size)
-    train_loader = PairedLoader(sampler, builder, augment=True, **common)
+    train_loader = PairedLoader(sampler, builder, augment=True, final_step_fraction=t.final_step_fraction, **common)
     val_loader = None
     if val_records and t.val_batches > 0:
         try:

@@ -53,3 +53,13 @@ def test_timesteps_are_distinct_when_the_episode_is_long_enough():
     assert len(set(sample_timesteps(10, 4, rng).tolist())) == 4
     short = sample_timesteps(2, 4, rng)
     assert short.shape == (4,) and set(short.tolist()) <= {0, 1}
+
+
+def test_final_step_fraction_oversamples_the_terminate_step():
+    uniform = sample_timesteps(40, 4, np.random.default_rng(3))
+    assert np.array_equal(sample_timesteps(40, 4, np.random.default_rng(3), 0.0), uniform)  # 0 changes nothing
+    rng = np.random.default_rng(0)
+    draws = np.concatenate([sample_timesteps(40, 4, rng, 0.25) for _ in range(2000)])
+    share = np.mean(draws == 39)
+    assert 0.25 < share < 0.30  # 0.25 chosen + the uniform 1/40 of the rest
+    assert draws.min() >= 0 and draws.max() == 39

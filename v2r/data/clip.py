@@ -50,6 +50,13 @@ def action_targets(actions: np.ndarray, t: int, horizon: int) -> tuple[np.ndarra
     return actions[np.minimum(steps, length - 1)], mask
 
 
-def sample_timesteps(length: int, count: int, rng: np.random.Generator) -> np.ndarray:
-    """``count`` timesteps of an episode for one pair's samples: distinct where the episode is long enough."""
-    return rng.choice(length, size=count, replace=length < count).astype(np.int64)
+def sample_timesteps(length: int, count: int, rng: np.random.Generator, final_step_fraction: float = 0.0) -> np.ndarray:
+    """``count`` timesteps of an episode for one pair's samples: distinct where the episode is long enough.
+
+    With ``final_step_fraction`` > 0 each one is, with that probability, the episode's last step instead (the
+    step where the expert terminates); with 0 the draw is uniform and uses the generator exactly as before.
+    """
+    steps = rng.choice(length, size=count, replace=length < count).astype(np.int64)
+    if final_step_fraction > 0:
+        steps[rng.random(count) < final_step_fraction] = length - 1
+    return steps

@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from v2r.actions import ActionSpace
+from v2r.actions import DEFAULT_DECODING, ActionSpace, decode_logits
 from v2r.config import Config
 from v2r.losses import action_accuracy, action_ce, siglip_loss, tcc_loss
 from v2r.model.layers import AttentionPool, CrossAttentionStack, Mlp, images_from_frames
@@ -50,6 +50,7 @@ class Vid2Robot(nn.Module):
             raise ValueError(f"action space has {action_space.bins} bins but the model predicts {m.action_bins}")
         self.config = config
         self.action_space = action_space
+        self.decoding = DEFAULT_DECODING  # how act/predict turn bin logits into an action (v2r.actions.decode_logits)
         d = m.width
         self.image_encoder = ViT(
             image_size=m.image_size, patch_size=m.patch_size, width=d, depth=m.vit_depth, heads=m.vit_heads,
@@ -175,7 +176,7 @@ class Vid2Robot(nn.Module):
     @torch.no_grad()
     def act(self, episode: "Episode", frame: torch.Tensor) -> dict[str, torch.Tensor]:
         """One control step from the newest camera frame (H, W, 3) uint8 → ``bins`` (Hz, 11) argmax bins and
-        ``actions`` (Hz, 11) their bin-centre values. While fewer than k frames exist the first is repeated,
+        ``actions`` (Hz, 11) decoded by ``self.decoding``. While fewer than k frames exist the first is repeated,
         as in training."""
         episode.frame_tokens.append(self.encode_images(frame[None])[0])
         k = self.config.model.state_frames
@@ -202,8 +203,7 @@ class Vid2Robot(nn.Module):
         return self._decode(logits[0])
 
     def _decode(self, logits: torch.Tensor) -> dict[str, torch.Tensor]:
-        bins = logits.float().argmax(-1)
-        return {"bins": bins, "actions": self.action_space.from_bins(bins)}
+        return decode_logits(logits, self.action_space, self.decoding)
 
     def aux_parameters(self) -> list[nn.Parameter]:
         params = [p for name in AUX_MODULES for p in getattr(self, name).parameters()]
