@@ -50,6 +50,7 @@ def user_errors(fn):
 
 DECODING_HELP = "Vid2Robot's bins → action: expectation (the default: mean of each motion dimension's bins) or argmax (the paper's)."
 
+
 @app.command()
 @user_errors
 def info(
@@ -291,7 +292,7 @@ def rollout(
     render_size, control_hz = int(data.get("image_size", 128)), float(data.get("control_hz", 5.0))
     with Env(task, scene_seed, render_size, control_hz=control_hz) as env, console.status(f"rolling out {path.name} on {task or 'all objects'}"):
         result = run_rollout(model, env, prompts, max_steps=max_steps)
-    summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision, "decoding": decoding})
+    summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision, "decoding": getattr(model, "decoding", None)})
     verdict = ""
     if "success" in summary:
         reached = [k for k, v in summary["milestones"].items() if v]

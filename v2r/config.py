@@ -195,7 +195,7 @@ TINY = Config(
         text_tower="frozen",  # a learned tower stayed collapsed with the video side on this budget (README)
     ),
     # The paper's TCC regresses raw frame indices: on the shared image encoder its gradient measured 84× the
-    # action loss's, so clipping the total left φ nothing of the action loss and the policy ignored its camera
+    # action loss's, so clipping the total left φ little of the action loss and the policy hardly used its camera
     # (README, "TCC's scale"). Indices in [0, 1], the TCC authors' own default, bring it to 2–4×.
     losses=LossConfig(tcc_normalize_indices=True),
     train=TrainConfig(steps=20_000, batch_size=64, timesteps_per_pair=4, lr=5e-4, final_lr=1e-5, warmup_steps=500, weight_decay=0.05,
