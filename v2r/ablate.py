@@ -35,6 +35,7 @@ def run_ablation(
     """Train ``full`` and each variant (resuming any that exist under ``out``), evaluate all of them on the same
     scenes and prompts → {"protocol", "variants": [{variant, mean, std, per_evaluator, ...}], "checkpoints", "tables"}.
     ``config`` replaces the preset with a whole config (tests); ``tasks`` limits the paper9 tasks."""
+    from v2r.actions import resolve_decoding
     from v2r.eval import run_evaluation
     from v2r.train import TrainOptions, train
 
@@ -76,7 +77,7 @@ def run_ablation(
         "protocol": {"data": str(data), "preset": config.preset if config else preset, "steps": steps, "batch_size": batch_size,
                      "warmup_steps": warmup_steps, "mixture": mixture, "seed": seed, "evaluators": evaluators,
                      "trials": trials, "prompts": list(prompts), "suite": "paper9", "tasks": tasks or "all 9",
-                     "decoding": report["protocol"]["decoding"]},
+                     "decoding": resolve_decoding(decoding)},
         "variants": rows,
         "checkpoints": checkpoints,
         "tables": reports,
