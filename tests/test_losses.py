@@ -2,7 +2,7 @@ import math
 
 import torch
 
-from v2r.losses import action_ce, siglip_loss, tcc_loss
+from v2r.losses import action_ce, expected_bin_error, siglip_loss, tcc_loss
 
 
 def test_action_ce_matches_loop_and_ignores_padding():
@@ -22,6 +22,17 @@ def test_action_ce_matches_loop_and_ignores_padding():
     changed = logits.clone()
     changed[2, 3] = torch.randn(11, 256) * 10  # a padded step must not change the loss
     assert torch.allclose(action_ce(changed, targets, mask), action_ce(logits, targets, mask))
+
+
+def test_expected_bin_error_measures_how_far_the_mean_bin_is():
+    logits = torch.full((1, 2, 11, 256), -1e4)
+    logits[0, 0, :, 10] = 0.0  # certain of bin 10
+    logits[0, 1] = 0.0  # uniform: its mean is bin 127.5
+    targets = torch.full((1, 2, 11), 12)
+    both = expected_bin_error(logits, targets)
+    assert both.shape == (11,) and torch.allclose(both, torch.full((11,), (2 + 115.5) / 2))
+    first_only = expected_bin_error(logits, targets, torch.tensor([[True, False]]))
+    assert torch.allclose(first_only, torch.full((11,), 2.0))
 
 
 def siglip_reference(z1, z2, t, b):

@@ -113,15 +113,17 @@ def test_overfits_one_batch():
     model = make_model()
     batch = synthetic_batch(MICRO, pairs=2, samples=2)
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
-    first = None
+    history = []
     for _ in range(150):
         loss, metrics = model(batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
-        first = first if first is not None else metrics["loss_ce"].item()
-    assert metrics["loss_ce"].item() < 0.1 * first
-    assert metrics["action_accuracy"].item() > 0.9
+        history.append(metrics)
+    first, last = history[0], history[-1]
+    assert last["loss_ce"].item() < 0.1 * first["loss_ce"].item()
+    assert last["action_accuracy"].item() > 0.9
+    assert last["motion_error/position_mm"].item() < 0.1 * first["motion_error/position_mm"].item()
 
 
 def test_cached_control_step_matches_uncached():
@@ -191,3 +193,36 @@ def test_decoding_is_chosen_at_inference_time():
     torch.testing.assert_close(model.predict(prompt, state)["actions"], decode_logits(logits, model.action_space)["actions"])
     with pytest.raises(UserError, match="--decoding"):
         prepare_for_inference(make_model(), "fp32", decoding="median")
+
+
+def test_position_and_time_embeddings_start_from_sine_cosine_tables():
+    from v2r.model.layers import sincos_2d, sincos_embedding
+
+    table = sincos_2d(4, 16)
+    assert table.shape == (16, 16) and table.abs().max() <= 1.0
+    assert len({tuple(row.tolist()) for row in table}) == 16  # every patch has its own code
+    assert torch.equal(table[1, :8], table[2, :8]) and not torch.equal(table[1, 8:], table[2, 8:])  # row half, column half
+    model = make_model()
+    assert torch.equal(model.image_encoder.pos_embed[0, 1:], sincos_2d(model.image_encoder.grid, MICRO.model.width))
+    time = model.state_resampler.time_embed[:, 0]
+    assert torch.equal(time, sincos_embedding(torch.arange(MICRO.model.state_frames), MICRO.model.width))
+    # strong enough to matter next to a LayerNorm'd token (rms 1), unlike the N(0, 0.02²) it replaces
+    assert (time[1:] - time[:-1]).pow(2).mean().sqrt() > 0.1
+
+
+def test_only_the_mode_of_a_terminate_target_is_learned():
+    """A terminate action moves nothing, so its motion and gripper bins must not be targets; other steps' are."""
+    model = make_model().eval()
+    batch = synthetic_batch(MICRO, pairs=2, samples=2)
+    batch["actions"][..., 0] = model.terminate_bin + 100  # every target's mode is another one ...
+    batch["actions"][1, 1, 0, 0] = model.terminate_bin  # ... but one: terminate, at one sample's first horizon step
+    base = model(batch)[1]["loss_ce"]
+    moved = copy.deepcopy(batch)
+    moved["actions"][1, 1, 0, 1:] = (moved["actions"][1, 1, 0, 1:] + 97) % MICRO.model.action_bins
+    assert torch.allclose(model(moved)[1]["loss_ce"], base)  # the terminate step's other targets do not count
+    moved = copy.deepcopy(batch)
+    moved["actions"][1, 1, 1, 1:] = (moved["actions"][1, 1, 1, 1:] + 97) % MICRO.model.action_bins
+    assert not torch.allclose(model(moved)[1]["loss_ce"], base)  # an arm step's do
+    moved = copy.deepcopy(batch)
+    moved["actions"][1, 1, 0, 0] = model.terminate_bin + 1
+    assert not torch.allclose(model(moved)[1]["loss_ce"], base)  # and the terminate mode itself does

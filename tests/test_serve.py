@@ -69,12 +69,12 @@ def video(seed, t=10, h=SIZE, w=SIZE):
     return np.random.default_rng(seed).integers(0, 256, (t, h, w, 3), dtype=np.uint8)
 
 
-def direct_actions(model, prompt, frames):
-    """What the model itself answers, step by step, for the same prompt and frames."""
+def direct_actions(model, prompt, frames, key="bins"):
+    """What the model itself answers (its ``key`` output), step by step, for the same prompt and frames."""
     from v2r.data.clip import clip_indices
 
     episode = model.start_episode(torch.from_numpy(prompt[clip_indices(len(prompt), MICRO.model.prompt_frames)]))
-    return [model.act(episode, torch.from_numpy(f))["bins"].numpy() for f in frames]
+    return [model.act(episode, torch.from_numpy(f))[key].numpy() for f in frames]
 
 
 def test_round_trip_with_an_openpi_style_client(server, model):
@@ -120,7 +120,8 @@ def test_any_frame_size_is_cropped_and_resized(server):
 
 def test_two_clients_are_served_independently(server, model):
     prompts, frames = [video(10), video(11)], [video(12, t=5), video(13, t=5)]
-    expected = [direct_actions(model, p, f) for p, f in zip(prompts, frames)]
+    # the decoded actions, not the bins: an untrained model's argmax bins can coincide for different inputs
+    expected = [direct_actions(model, p, f, key="actions") for p, f in zip(prompts, frames)]
     results, errors = [[], []], []
 
     def run(i):
@@ -128,7 +129,7 @@ def test_two_clients_are_served_independently(server, model):
             with PolicyClient(port=server.port) as client:
                 for t, f in enumerate(frames[i]):
                     obs = {"image": f, **({"prompt": prompts[i]} if t == 0 else {})}
-                    results[i].append(client.infer(obs)["bins"])
+                    results[i].append(client.infer(obs)["actions"])
         except Exception as e:  # surfaced below
             errors.append(e)
 

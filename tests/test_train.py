@@ -216,11 +216,11 @@ def test_resume_takes_unspecified_options_from_the_checkpoint(data, tmp_path):
         train(TrainOptions(data=data, out=tmp_path, steps=3, preset="paper", resume=True, cache_dir=data / "cache"))
 
 
-def test_training_batches_oversample_the_terminate_step_and_validation_stays_uniform(data, tmp_path):
+def test_training_batches_oversample_the_terminate_step_with_hold_steps_and_validation_stays_uniform(data, tmp_path):
     from v2r.data.episodes import load_dataset
     from v2r.train import Dist, _data
 
-    config = SMALL.replace(train={"final_step_fraction": 0.6, "val_fraction": 0.4})
+    config = SMALL.replace(train={"final_step_fraction": 0.6, "final_hold_steps": 2, "val_fraction": 0.4})
     dataset = load_dataset(data)
     space = ActionSpace.from_dict(dataset.meta["action_space"])
     train_loader, val_loader, *_ = _data(_opts(data, tmp_path, config=config), config, space, dataset, Dist())
@@ -230,3 +230,10 @@ def test_training_batches_oversample_the_terminate_step_and_validation_stays_uni
 
     assert terminate_share(train_loader) > 0.55  # 0.6 + the uniform 1 in ~10 of the rest
     assert terminate_share(val_loader) < 0.25  # episodes of 6–14 steps, drawn uniformly
+
+    def repeated_share(loader):  # states whose newest frame repeats: hold steps, and an episode's first step
+        states = torch.cat([loader.batch(s)["state"].flatten(0, 1) for s in range(20)])
+        return (states[:, -1] == states[:, -2]).float().mean().item()
+
+    assert repeated_share(train_loader) > 0.35  # two in three of the 0.6 final draws are hold steps
+    assert repeated_share(val_loader) < 0.15  # only first steps: 1 in 6–14

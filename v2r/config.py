@@ -99,6 +99,10 @@ class TrainConfig:
     # terminates. Uniform draws put it at 1 in ~40 steps, too rare for a small model to learn when to stop
     # (README, "Learning to terminate"); validation batches always stay uniform.
     final_step_fraction: float = 0.0
+    # Not in the paper: those final-step draws land, uniformly, on the last step or up to this many steps past it,
+    # where the state repeats the last frame (the arm held still at the end, as a policy that has finished and
+    # waits sees it) and the target is still terminate (README, "Learning to terminate").
+    final_hold_steps: int = 0
     # Bookkeeping of `v2r train` (not in the paper): held-out share of episodes, and intervals in steps.
     val_fraction: float = 0.1
     val_batches: int = 4  # fixed validation batches, the same at every evaluation
@@ -199,7 +203,7 @@ TINY = Config(
     # (README, "TCC's scale"). Indices in [0, 1], the TCC authors' own default, bring it to 2–4×.
     losses=LossConfig(tcc_normalize_indices=True),
     train=TrainConfig(steps=20_000, batch_size=64, timesteps_per_pair=4, lr=5e-4, final_lr=1e-5, warmup_steps=500, weight_decay=0.05,
-                      final_step_fraction=0.1),
+                      final_step_fraction=0.1, final_hold_steps=2),
     bcz=BCZConfig(base_width=24, embed_dim=128),
 )
 

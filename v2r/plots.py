@@ -28,7 +28,8 @@ ARM_DIMENSIONS = ("gx", "gy", "gz", "closedness")
 
 def training_curves(metrics_jsonl: str | Path, path: str | Path) -> None:
     """RUN/metrics.jsonl → a PNG: every loss term (train and validation), the action accuracy and the validation
-    accuracy of the arm's translation and gripper dimensions."""
+    accuracy of the arm's translation and gripper dimensions, and (where the policy logs it) how far the
+    expected motion is from the demonstrated one."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -38,7 +39,9 @@ def training_curves(metrics_jsonl: str | Path, path: str | Path) -> None:
     train = [r for r in records if r.get("split") == "train"]
     val = [r for r in records if r.get("split") == "val"]
     terms = sorted({k for r in records for k in r if k.startswith("loss_")})
-    fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(11.5, 3.6), dpi=110)
+    errors = [k for k in ("motion_error/position_mm", "motion_error/rotation_mrad") if any(k in r for r in records)]
+    fig, axes = plt.subplots(1, 3 if errors else 2, figsize=(16 if errors else 11.5, 3.6), dpi=110)
+    ax_loss, ax_acc = axes[:2]
     for i, name in enumerate(["loss", *terms]):
         color = f"C{i}"
         if train:
@@ -63,5 +66,17 @@ def training_curves(metrics_jsonl: str | Path, path: str | Path) -> None:
     ax_acc.set_ylabel("per-dimension bin accuracy")
     ax_acc.set_ylim(0, 1)
     if ax_acc.lines:
-        ax_acc.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
+        ax_acc.legend(fontsize=6, loc="center right")
+    if errors:
+        ax_err = axes[2]
+        for i, name in enumerate(errors):
+            for split, rs, style in (("train", train, "-"), ("val", val, "--")):
+                pts = [(r["step"], r[name]) for r in rs if name in r]
+                if pts:
+                    ax_err.plot(*zip(*pts), color=f"C{i}", ls=style, lw=1, marker="o" if split == "val" else None, ms=3,
+                                label=f"{split} {name.split('/')[1].replace('_', ' (')})")
+        ax_err.set_xlabel("step")
+        ax_err.set_ylabel("|expected − demonstrated| per step")
+        ax_err.set_ylim(bottom=0)
+        ax_err.legend(fontsize=7)
     save_figure(fig, path)

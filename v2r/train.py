@@ -109,7 +109,7 @@ def requested_config(opts: TrainOptions, base: Config | None = None) -> Config:
         # timesteps uniformly: it has no terminate action, so there is no final step to learn.
         from v2r.model.bcz import published_schedule
 
-        own = {**published_schedule(train.get("batch_size", config.train.batch_size)), "final_step_fraction": 0.0}
+        own = {**published_schedule(train.get("batch_size", config.train.batch_size)), "final_step_fraction": 0.0, "final_hold_steps": 0}
         if "lr" in train:
             own["final_lr"] = train["lr"]
         train = {**own, **train}
@@ -119,6 +119,8 @@ def requested_config(opts: TrainOptions, base: Config | None = None) -> Config:
         raise UserError(f"steps, batch size and timesteps per pair must be ≥ 1 (got {t.steps}, {t.batch_size}, {t.timesteps_per_pair})")
     if not 0 <= t.final_step_fraction < 1:
         raise UserError(f"final_step_fraction must be in [0, 1), got {t.final_step_fraction}")
+    if t.final_hold_steps < 0:
+        raise UserError(f"final_hold_steps must be ≥ 0, got {t.final_hold_steps}")
     if t.batch_size % t.timesteps_per_pair:
         raise UserError(f"--batch-size {t.batch_size} is not a multiple of the {t.timesteps_per_pair} timesteps per pair")
     return config
@@ -461,7 +463,7 @@ def _data(opts: TrainOptions, config: Config, action_space: ActionSpace, dataset
     if pairs % dist_info.world_size:
         raise UserError(f"--batch-size {t.batch_size} gives {pairs} pairs, which do not split over {dist_info.world_size} processes")
     common = dict(pairs_per_batch=pairs, samples_per_pair=t.timesteps_per_pair, seed=opts.seed, rank=dist_info.rank, world_size=dist_info.world_size)
-    train_loader = PairedLoader(sampler, builder, augment=True, final_step_fraction=t.final_step_fraction, **common)
+    train_loader = PairedLoader(sampler, builder, augment=True, final_step_fraction=t.final_step_fraction, final_hold_steps=t.final_hold_steps, **common)
     val_loader = None
     if val_records and t.val_batches > 0:
         try:

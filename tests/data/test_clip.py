@@ -38,6 +38,11 @@ def test_state_window_repeats_the_first_frame():
     assert state_window(9, 4).tolist() == [6, 7, 8, 9]
 
 
+def test_state_window_past_the_end_repeats_the_last_frame():
+    assert state_window(9, 4, 10).tolist() == [6, 7, 8, 9]  # the last step itself is unchanged
+    assert state_window(11, 4, 10).tolist() == [8, 9, 9, 9]  # two hold steps: the arm stood still
+
+
 def test_action_targets_pad_with_the_terminate_step_and_mask_it():
     actions = np.arange(5 * 11).reshape(5, 11)
     targets, mask = action_targets(actions, 3, 4)
@@ -46,6 +51,13 @@ def test_action_targets_pad_with_the_terminate_step_and_mask_it():
     assert (targets[2:] == actions[4]).all()  # the last (terminate) action repeated
     targets, mask = action_targets(actions, 0, 4)
     assert mask.all() and (targets == actions[:4]).all()
+
+
+def test_action_targets_of_a_hold_step_are_the_last_steps():
+    actions = np.arange(5 * 11).reshape(5, 11)
+    for t in (5, 6):
+        targets, mask = action_targets(actions, t, 4)
+        assert mask.tolist() == [True, False, False, False] and (targets == actions[4]).all()
 
 
 def test_timesteps_are_distinct_when_the_episode_is_long_enough():
@@ -63,3 +75,13 @@ def test_final_step_fraction_oversamples_the_terminate_step():
     share = np.mean(draws == 39)
     assert 0.25 < share < 0.30  # 0.25 chosen + the uniform 1/40 of the rest
     assert draws.min() >= 0 and draws.max() == 39
+
+
+def test_final_hold_steps_spread_the_final_draws_past_the_end():
+    rng = np.random.default_rng(0)
+    draws = np.concatenate([sample_timesteps(40, 4, rng, 0.3, final_hold_steps=2) for _ in range(3000)])
+    final = draws[draws >= 39]
+    assert draws.min() >= 0 and draws.max() == 41
+    shares = [np.mean(final == t) for t in (39, 40, 41)]
+    assert all(0.28 < share < 0.42 for share in shares)  # uniform over the last step and two hold steps
+    assert 0.30 < len(final) / len(draws) < 0.34  # 0.3 + the uniform 1/40 of the rest

@@ -132,7 +132,8 @@ class BatchBuilder:
         return out
 
     def __call__(
-        self, items: list[tuple[Pair, np.random.Generator]], *, samples_per_pair: int, augment: bool, final_step_fraction: float = 0.0
+        self, items: list[tuple[Pair, np.random.Generator]], *, samples_per_pair: int, augment: bool, final_step_fraction: float = 0.0,
+        final_hold_steps: int = 0,
     ) -> dict[str, torch.Tensor]:
         from v2r.model.text import tokenize
 
@@ -145,8 +146,8 @@ class BatchBuilder:
             robot = self.cache(pair.robot)
             length = len(robot)
             video_idx = clip_indices(length, m.prompt_frames, rng)
-            steps = sample_timesteps(length, samples_per_pair, rng, final_step_fraction)
-            windows = np.stack([state_window(int(t), m.state_frames) for t in steps])  # (S, k)
+            steps = sample_timesteps(length, samples_per_pair, rng, final_step_fraction, final_hold_steps)
+            windows = np.stack([state_window(int(t), m.state_frames, length) for t in steps])  # (S, k)
             # Gather each robot frame once: the clip and the windows index into the pair's unique frames.
             used, inverse = np.unique(np.concatenate([video_idx, windows.ravel()]), return_inverse=True)
             frames = robot[used]
@@ -193,6 +194,7 @@ class PairedLoader:
         seed: int,
         augment: bool = True,
         final_step_fraction: float = 0.0,
+        final_hold_steps: int = 0,
         stream: int = TRAIN_STREAM,
         rank: int = 0,
         world_size: int = 1,
@@ -206,6 +208,7 @@ class PairedLoader:
         self.seed = seed
         self.augment = augment
         self.final_step_fraction = final_step_fraction
+        self.final_hold_steps = final_hold_steps
         self.stream = stream
         self.rank = rank
         self.world_size = world_size
@@ -218,7 +221,8 @@ class PairedLoader:
         return [(pairs[j], np.random.default_rng([self.stream, self.seed, step, j])) for j in mine]
 
     def batch(self, step: int) -> dict[str, torch.Tensor]:
-        return self.builder(self.pairs(step), samples_per_pair=self.samples_per_pair, augment=self.augment, final_step_fraction=self.final_step_fraction)
+        return self.builder(self.pairs(step), samples_per_pair=self.samples_per_pair, augment=self.augment,
+                            final_step_fraction=self.final_step_fraction, final_hold_steps=self.final_hold_steps)
 
     def iterate(self, start: int, stop: int, prefetch: int = 2) -> Iterator[tuple[int, dict[str, torch.Tensor]]]:
         """(step, batch) for steps start … stop − 1, built ``prefetch`` batches ahead in a background thread."""

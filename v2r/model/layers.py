@@ -26,6 +26,25 @@ def images_from_frames(frames: torch.Tensor, size: int, dtype: torch.dtype = tor
     return ((x / 255.0 - PIXEL_MEAN) / PIXEL_STD).to(dtype)
 
 
+def sincos_embedding(positions: torch.Tensor, dim: int) -> torch.Tensor:
+    """Transformer sine-cosine features of ``positions`` (n,) → (n, dim): half sines, half cosines over
+    frequencies 1/10000^(2i/dim). Values in [−1, 1], rms 1/√2."""
+    if dim % 2:
+        raise ValueError(f"a sine-cosine embedding needs an even width, got {dim}")
+    omega = 1.0 / 10000 ** (torch.arange(dim // 2, dtype=torch.float64) / (dim // 2))
+    angles = positions.double()[:, None] * omega[None]
+    return torch.cat([angles.sin(), angles.cos()], dim=1).float()
+
+
+def sincos_2d(grid: int, dim: int) -> torch.Tensor:
+    """MAE's 2-D sine-cosine position embedding of a ``grid`` × ``grid`` patch grid → (grid², dim), row-major:
+    half of the width encodes the row, half the column."""
+    if dim % 4:
+        raise ValueError(f"a 2-D sine-cosine embedding needs a width divisible by 4, got {dim}")
+    rows, cols = torch.meshgrid(torch.arange(grid), torch.arange(grid), indexing="ij")
+    return torch.cat([sincos_embedding(rows.flatten(), dim // 2), sincos_embedding(cols.flatten(), dim // 2)], dim=1)
+
+
 class Mlp(nn.Module):
     def __init__(self, *, width: int, hidden: int, out: int | None = None, dropout: float = 0.0):
         super().__init__()

@@ -12,7 +12,7 @@ import torch
 from einops import rearrange
 from torch import nn
 
-from v2r.model.layers import CrossAttention, Mlp
+from v2r.model.layers import CrossAttention, Mlp, sincos_embedding
 
 
 class ResamplerBlock(nn.Module):
@@ -35,7 +35,9 @@ class PerceiverResampler(nn.Module):
     def __init__(self, *, width: int, depth: int, heads: int, num_latents: int, num_frames: int, mlp_ratio: float = 4.0):
         super().__init__()
         self.latents = nn.Parameter(torch.randn(num_latents, width) * 0.02)
-        self.time_embed = nn.Parameter(torch.randn(num_frames, 1, width) * 0.02)
+        # Learned, started from a sine-cosine table (as the ViT's positions): at N(0, 0.02²) the frames' order was a
+        # few percent of a LayerNorm'd token, too faint for the latents to tell which way the arm moves.
+        self.time_embed = nn.Parameter(sincos_embedding(torch.arange(num_frames), width)[:, None])
         self.blocks = nn.ModuleList(ResamplerBlock(width=width, heads=heads, mlp_ratio=mlp_ratio) for _ in range(depth))
         self.norm = nn.LayerNorm(width, eps=1e-6)
 

@@ -21,9 +21,9 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from v2r.actions import DEFAULT_DECODING, ActionSpace, decode_logits
+from v2r.actions import DEFAULT_DECODING, ActionSpace, Mode, decode_logits, make_action
 from v2r.config import Config
-from v2r.losses import action_accuracy, action_ce, siglip_loss, tcc_loss
+from v2r.losses import action_accuracy, action_ce, expected_bin_error, siglip_loss, tcc_loss
 from v2r.model.layers import AttentionPool, CrossAttentionStack, Mlp, images_from_frames
 from v2r.model.perceiver import PerceiverResampler
 from v2r.model.text import FrozenTextEmbedding, TextEncoder
@@ -51,6 +51,7 @@ class Vid2Robot(nn.Module):
         self.config = config
         self.action_space = action_space
         self.decoding = DEFAULT_DECODING  # how act/predict turn bin logits into an action (v2r.actions.decode_logits)
+        self.terminate_bin = int(action_space.to_bins(make_action(Mode.TERMINATE))[0][0])
         d = m.width
         self.image_encoder = ViT(
             image_size=m.image_size, patch_size=m.patch_size, width=d, depth=m.vit_depth, heads=m.vit_heads,
@@ -127,12 +128,18 @@ class Vid2Robot(nn.Module):
             state_tokens = rearrange(robot_tokens[batch["state"]], "p s k n d -> (p s) k n d")
             logits = self.action_logits(state_tokens, z_prompt.repeat_interleave(n_samples, dim=0))
             targets = batch["actions"].flatten(0, 1)
-            mask = batch["action_mask"].flatten(0, 1)
+            # A terminate action moves nothing (Env.step), so its other dimensions are not targets: taught, their
+            # "no motion" at an episode's end showed the policy that a still arm stays still (README, "Learning
+            # to terminate").
+            mask = batch["action_mask"].flatten(0, 1)[..., None] & self.executed(targets)
             terms["ce"] = action_ce(logits, targets, mask)
             per_dim = action_accuracy(logits, targets, mask)
             metrics["action_accuracy"] = per_dim.mean()
             for name, acc in zip(self.action_space.names, per_dim):
                 metrics[f"accuracy/{name}"] = acc
+            error = expected_bin_error(logits, targets, mask) * torch.as_tensor(self.action_space.bin_width, dtype=torch.float32, device=logits.device)
+            metrics["motion_error/position_mm"] = 1000 * error[1:4].mean()  # gx, gy, gz
+            metrics["motion_error/rotation_mrad"] = 1000 * error[4:7].mean()  # θxy, θyz, θzx
 
         if losses_on.tcc or losses_on.vvcl or losses_on.vtcl:
             robot_video_tokens = robot_tokens[batch["robot_video"]]  # (P, Np, N, D)
@@ -162,6 +169,13 @@ class Vid2Robot(nn.Module):
         loss = torch.stack(list(terms.values())).mean()
         metrics = {"loss": loss.detach(), **{f"loss_{k}": v.detach() for k, v in terms.items()}, **{k: v.detach() for k, v in metrics.items()}}
         return loss, metrics
+
+    def executed(self, targets: torch.Tensor) -> torch.Tensor:
+        """Which target bins (..., 11) a robot carries out: all of them, except that of a terminate action only
+        the mode counts → bool, shaped like ``targets``."""
+        out = torch.ones_like(targets, dtype=torch.bool)
+        out[..., 1:] = (targets[..., :1] != self.terminate_bin).expand_as(out[..., 1:])
+        return out
 
     # ---- inference ------------------------------------------------------------------------------------
     # The prompt never changes during an episode and φ works per frame, so an episode keeps the prompt latents

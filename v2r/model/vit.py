@@ -16,7 +16,7 @@ from einops import rearrange
 from torch import nn
 
 from v2r.errors import UserError
-from v2r.model.layers import SelfAttentionBlock
+from v2r.model.layers import SelfAttentionBlock, sincos_2d
 
 
 class PatchEmbed(nn.Module):
@@ -63,7 +63,12 @@ class ViT(nn.Module):
         self.grid = image_size // patch_size
         self.patch_embed = PatchEmbed(patch_size=patch_size, width=width, stem_layers=stem_layers)
         self.cls_token = nn.Parameter(torch.zeros(1, 1, width))
-        self.pos_embed = nn.Parameter(torch.randn(1, 1 + self.grid**2, width) * 0.02)
+        # Learned, but started from MAE's 2-D sine-cosine table rather than N(0, 0.02²): trained from scratch, that
+        # start was still a tenth of a patch token's scale after 3,600 steps, so where a patch is (the gripper, the
+        # object) reached the policy only weakly (README, "Position and time embeddings"). Pretrained weights
+        # replace it.
+        pos = torch.cat([torch.zeros(1, width), sincos_2d(self.grid, width)])
+        self.pos_embed = nn.Parameter(pos[None])
         self.blocks = nn.ModuleList(
             SelfAttentionBlock(width=width, heads=heads, mlp_ratio=mlp_ratio, dropout=dropout) for _ in range(depth)
         )
