@@ -62,6 +62,8 @@ def test_collect_resume_and_interrupt(tmp_path):
     assert again == [ids[1]] and len(load_dataset(out).records) == 4
     with pytest.raises(UserError, match="seed=3"):
         collect(out, **{**ARGS, "seed": 4})
+    with pytest.raises(UserError, match="perturb=0.0"):  # perturbed episodes never mix with unperturbed ones
+        collect(out, **{**ARGS, "perturb": 0.05})
 
 
 def test_cli_reports_bad_suite_in_one_line(tmp_path):

@@ -49,12 +49,13 @@ def test_summarize_counts_by_verb_and_milestone():
     def rec(model, verb, success, progress, task):
         names = ["reached", "grasped", "lifted", "terminated"]
         return {"model": model, "source": "human", "verb": verb, "task": task, "success": success, "progress": progress,
-                "milestones": {n: i < progress for i, n in enumerate(names)}}
+                "milestones": {n: i < progress for i, n in enumerate(names)}, "steps": 10, "still_steps": 3 * (not success)}
 
     records = [rec("A", "pick", True, 4, "pick x"), rec("A", "pick", False, 2, "pick x"), rec("A", "open", False, 0, "open y")]
     t = summarize(records, "paper9")
     row = t["success"][0]
     assert row["pick"] == 0.5 and row["open"] == 0.0 and row["overall"] == pytest.approx(1 / 3) and row["trials"] == 3
+    assert row["still"] == pytest.approx(6 / 30)  # still steps over all steps of the row
     pick = next(p for p in t["partial"] if p["task"] == "pick x")
     assert pick["1. reached"] == 1.0 and pick["2. grasped"] == 1.0 and pick["3. lifted"] == 0.5 and pick["4. terminated"] == 0.5
 

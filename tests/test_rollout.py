@@ -49,6 +49,7 @@ def test_rollout_writes_a_playable_video_and_json(tmp_path):
     assert sheet.shape[1] == 2 * (frames.shape[2] + 2) and sheet.shape[0] == 2 * (frames.shape[1] + 2)  # 4 frames, 2 columns
     summary = json.loads((out / "result.json").read_text())
     assert summary["steps"] == 4 and summary["terminated"] is False and summary["success"] is False
+    assert summary["still_steps"] == 0  # every step of this policy moves 1.7 cm along each axis
     assert set(summary["milestones"]) and not any(summary["milestones"].values())
     assert summary["control_hz"] > 0
 
@@ -77,3 +78,28 @@ def test_rollout_bad_inputs(tmp_path):
     for args, message in cases:
         result = runner.invoke(app, ["rollout", *args, "--out", str(tmp_path / "o")])
         assert result.exit_code == 2 and message in result.output, result.output
+
+
+def test_rollout_counts_the_steps_the_arm_stands_still():
+    from v2r.actions import make_action
+    from v2r.rollout import STILL_M, run_rollout
+    from v2r.sim.env import Env
+
+    class Scripted:
+        """Moves 1 cm, then creeps by less than STILL_M, alternating; terminates at step 6."""
+
+        config = MICRO
+
+        def start_episode(self, prompt):
+            self.t = 0
+
+        def act(self, episode, frame):
+            self.t += 1
+            step = 0.01 if self.t % 2 else 0.5 * STILL_M
+            mode = Mode.TERMINATE if self.t == 6 else Mode.ARM
+            return {"actions": torch.from_numpy(make_action(mode, (step, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)[None])}
+
+    size = MICRO.model.image_size
+    with Env(TASK, 0, size) as env:
+        result = run_rollout(Scripted(), env, [np.zeros((2, size, size, 3), np.uint8)], max_steps=20, keep_frames=False)
+    assert result.steps == 6 and result.terminated and result.still_steps == 2  # steps 2 and 4; 6 terminates

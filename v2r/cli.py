@@ -86,6 +86,7 @@ def collect(
     seed: int = typer.Option(0, help="Seeds every episode (episode i gets its seeds from (seed, i))."),
     workers: int = typer.Option(1, help="Parallel worker processes, each with its own PyBullet client."),
     image_size: int = typer.Option(128, "--image-size", help="Camera image side in pixels."),
+    perturb: float = typer.Option(0.0, help="Per-step chance that the robot expert's execution is perturbed (a pause or a nudge; DART) while its own action is recorded."),
     preview: bool = typer.Option(False, "--preview", help="Also write preview.png: a contact sheet per task."),
 ) -> None:
     """Run the scripted robot expert and the simulated human hand in PyBullet → a paired dataset.
@@ -116,7 +117,7 @@ def collect(
 
         try:
             summary = run_collect(out, suite=suite, episodes=episodes, embodiment=embodiment, seed=seed,
-                                  workers=workers, image_size=image_size, progress=on_episode)
+                                  workers=workers, image_size=image_size, perturb=perturb, progress=on_episode)
         except KeyboardInterrupt:
             bar.stop()
             err_console.print(f"[yellow]interrupted[/]: {out} is a valid partial dataset; rerun the same command to finish it")

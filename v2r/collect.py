@@ -89,7 +89,7 @@ def _failed_path(root: Path, job_id: str) -> Path:
     return root / "failed" / f"{job_id}.json"
 
 
-def run_job(job: Job, root: str, image_size: int) -> dict:
+def run_job(job: Job, root: str, image_size: int, perturb: float = 0.0) -> dict:
     """Run one episode and write it (or its failure record). Returns the record. Runs in a worker."""
     from v2r.sim.experts import run_episode
     from v2r.sim.tasks import get_task
@@ -97,12 +97,12 @@ def run_job(job: Job, root: str, image_size: int) -> dict:
     t0 = time.perf_counter()
     spec = get_task(job.task)
     ep = run_episode(job.task, job.seed, scene_seed=job.scene_seed, embodiment=job.embodiment,
-                     camera="hindsight" if job.source == "hindsight" else "head", image_size=image_size)
+                     camera="hindsight" if job.source == "hindsight" else "head", image_size=image_size, perturb=perturb)
     record = {
         "id": job.id, "index": job.index, "task": job.task, "verb": spec.verb, "instruction": spec.instruction,
         "embodiment": job.embodiment, "source": job.source, "seed": job.seed, "scene_seed": job.scene_seed,
         "success": ep.success, "milestones": ep.result["milestones"], "length": int(len(ep.actions)),
-        "camera": "hindsight" if job.source == "hindsight" else "head",
+        "camera": "hindsight" if job.source == "hindsight" else "head", "perturbed_steps": ep.result["perturbed_steps"],
     }
     if job.colocated_with:
         record["colocated_with"] = job.colocated_with
@@ -117,11 +117,10 @@ def run_job(job: Job, root: str, image_size: int) -> dict:
 
 
 def _worker(args) -> dict:
-    job, root, image_size = args
-    return run_job(job, root, image_size)
+    return run_job(*args)
 
 
-def _meta(suite: str, episodes: int, embodiment: str, seed: int, image_size: int, root: Path) -> dict:
+def _meta(suite: str, episodes: int, embodiment: str, seed: int, image_size: int, perturb: float, root: Path) -> dict:
     failed: dict[str, dict[str, int]] = {}
     skipped = 0
     fdir = root / "failed"
@@ -135,7 +134,7 @@ def _meta(suite: str, episodes: int, embodiment: str, seed: int, image_size: int
             failed[r["task"]][r["embodiment"]] += 1
     return {
         "suite": suite, "seed": seed, "embodiment": embodiment, "episodes_requested": episodes,
-        "image_size": image_size, "control_hz": CONTROL_HZ, "fps": CONTROL_HZ,
+        "image_size": image_size, "perturb": perturb, "control_hz": CONTROL_HZ, "fps": CONTROL_HZ,
         "action_space": ActionSpace().to_dict(), "proprio": list(PROPRIO_NAMES),
         "failed": failed, "skipped_colocated": skipped,
     }
@@ -149,14 +148,15 @@ def _check_same_run(root: Path, args: dict) -> None:
         old = json.loads(index.read_text())
     except json.JSONDecodeError:
         return  # rebuilt from the episodes on disk below
-    for k in ("suite", "seed", "embodiment", "image_size"):
+    old.setdefault("perturb", 0.0)  # datasets collected before --perturb existed
+    for k in ("suite", "seed", "embodiment", "image_size", "perturb"):
         if k in old and old[k] != args[k]:
             raise UserError(f"{root}: holds a dataset collected with {k}={old[k]!r}, not {args[k]!r}; "
                             f"use another --out or the same arguments to resume it")
 
 
 def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, embodiment: str = "both",
-            seed: int = 0, workers: int = 1, image_size: int = 128,
+            seed: int = 0, workers: int = 1, image_size: int = 128, perturb: float = 0.0,
             progress: Callable[[dict, int, int], None] | None = None) -> dict:
     """Collect (or resume) a dataset into ``out``. ``progress(record, done, total)`` is called per episode.
 
@@ -166,13 +166,15 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
         raise UserError(f"--image-size must be between 16 and 1024 px, got {image_size}")
     if workers < 1:
         raise UserError(f"--workers must be ≥ 1, got {workers}")
+    if not 0.0 <= perturb < 1.0:
+        raise UserError(f"--perturb must be in [0, 1), got {perturb}")
     jobs = plan_jobs(suite, episodes, embodiment, seed)
     if root.exists() and not root.is_dir():
         raise UserError(f"{root}: exists and is not a directory")
     root.mkdir(parents=True, exist_ok=True)
-    args = {"suite": suite, "seed": seed, "embodiment": embodiment, "image_size": image_size}
+    args = {"suite": suite, "seed": seed, "embodiment": embodiment, "image_size": image_size, "perturb": perturb}
     _check_same_run(root, args)
-    write_index(root, _meta(suite, episodes, embodiment, seed, image_size, root))
+    write_index(root, _meta(suite, episodes, embodiment, seed, image_size, perturb, root))
 
     def done_already(job: Job) -> bool:
         return episode_exists(root, job.id) or _failed_path(root, job.id).is_file()
@@ -203,7 +205,7 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
                         write_json_atomic(_failed_path(root, j.id), {**asdict(j), "skipped": True, "success": False})
                         handle({**asdict(j), "skipped": True, "success": False, "length": 0, "seconds": 0.0})
                 phase = runnable
-            work = [(j, str(root), image_size) for j in phase]
+            work = [(j, str(root), image_size, perturb) for j in phase]
             results = pool.imap_unordered(_worker, work) if pool else map(_worker, work)
             for rec in results:
                 handle(rec)
@@ -212,7 +214,7 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
             pool.terminate()
             pool.join()
         # rebuilt from disk: whatever finished is in, whatever did not is not
-        write_index(root, _meta(suite, episodes, embodiment, seed, image_size, root))
+        write_index(root, _meta(suite, episodes, embodiment, seed, image_size, perturb, root))
     return summarize(root, new_records, time.perf_counter() - t0)
 
 

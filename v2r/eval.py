@@ -123,7 +123,7 @@ def _run_trial(args: tuple) -> list[dict]:
         ev = result.evaluation
         record = {
             "checkpoint": path, **asdict(trial), "success": bool(ev["success"]), "progress": int(ev["progress"]),
-            "milestones": ev["milestones"], "steps": result.steps, "terminated": result.terminated, "policy_ms": result.policy_ms,
+            "milestones": ev["milestones"], "steps": result.steps, "still_steps": result.still_steps, "terminated": result.terminated, "policy_ms": result.policy_ms,
         }
         if result.frames:
             name = f"{slug(Path(path).name)}/{slug(trial.task)}_{trial.source}_{trial.index}_{'success' if record['success'] else 'failure'}"
@@ -209,7 +209,8 @@ def summarize(records: list[dict], suite: str) -> dict:
     table = []
     for (model, source), rs in rows.items():
         by_verb = {v: _rate([r["success"] for r in rs if r["verb"] == v]) for v in verbs}
-        table.append({"model": model, "prompts": source, **by_verb, "overall": _rate([r["success"] for r in rs]), "trials": len(rs)})
+        still = sum(r["still_steps"] for r in rs) / max(1, sum(r["steps"] for r in rs))
+        table.append({"model": model, "prompts": source, **by_verb, "overall": _rate([r["success"] for r in rs]), "still": still, "trials": len(rs)})
     partial = []
     for (model, source), rs in rows.items():
         for task in sorted({r["task"] for r in rs}):
@@ -241,8 +242,9 @@ def print_tables(report: dict, console) -> None:
     for v in t["verbs"]:
         table.add_column(v, justify="right")
     table.add_column("overall", justify="right", style="bold")
+    table.add_column("steps still", justify="right")
     for row in t["success"]:
-        table.add_row(row["model"], row["prompts"], *[_pct(row[v]) for v in t["verbs"]], _pct(row["overall"]))
+        table.add_row(row["model"], row["prompts"], *[_pct(row[v]) for v in t["verbs"]], _pct(row["overall"]), _pct(row.get("still", float("nan"))))
     console.print(table)
     partial = Table(title="Partial success (Fig. 7): share of trials reaching each milestone, in order "
                     "(3 = released at the right place, or the drawer/bottle state; see v2r.sim.tasks)")

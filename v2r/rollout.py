@@ -20,6 +20,10 @@ from v2r.actions import Mode
 from v2r.data.prompt import square_resize
 
 DEFAULT_MAX_STEPS = 120  # 24 s at 5 Hz: every scripted expert finishes well within it
+# An arm step that moves the end effector less than this stands still. The robot expert's recorded actions do so
+# in 19% of its steps (data/paper9: waiting for the gripper, the last millimetres of a precise approach); a policy
+# that does it for most of a rollout has stalled.
+STILL_M = 0.003
 
 
 def prepare_for_inference(
@@ -90,6 +94,7 @@ class RolloutResult:
     control_hz: float = 0.0  # control steps per second of the whole loop (policy + physics + rendering)
     frames: list[np.ndarray] = field(default_factory=list)  # what the camera saw, render size
     modes: list[int] = field(default_factory=list)
+    still_steps: int = 0  # arm steps that moved the end effector less than STILL_M
     prompt_of_step: list[int] = field(default_factory=list)
 
     def summary(self) -> dict:
@@ -97,6 +102,7 @@ class RolloutResult:
             "steps": self.steps,
             "terminated": self.terminated,
             "prompt_switches": self.prompt_switches,
+            "still_steps": self.still_steps,
             "policy_ms": round(self.policy_ms, 2),
             "control_hz": round(self.control_hz, 2),
         }
@@ -140,6 +146,7 @@ def run_rollout(
                 episode = model.start_episode(torch.from_numpy(prompts[which]))
                 continue
             env.step(action)
+            result.still_steps += int(mode != Mode.TERMINATE and float(np.linalg.norm(action[1:4])) < STILL_M)
             if mode == Mode.TERMINATE:
                 result.terminated = True
                 break

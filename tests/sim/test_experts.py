@@ -33,3 +33,47 @@ def test_seeded_episode_is_reproducible(embodiment, camera):
     np.testing.assert_array_equal(a.proprio, b.proprio)
     c = run_episode("place apple into top drawer", 8, embodiment=embodiment, camera=camera, image_size=32)
     assert not np.array_equal(a.actions[:5], c.actions[:5])
+
+
+def _paused_moves(ep) -> int:
+    """Steps whose recorded action moves the arm ≥ 1 cm while the arm itself moved < 2 mm."""
+    moved = np.linalg.norm(np.diff(ep.proprio[:, :3], axis=0), axis=1)
+    wanted = np.linalg.norm(ep.actions[:-1, 1:4], axis=1)
+    return int(np.sum((wanted >= 0.01) & (moved < 0.002)))
+
+
+def test_perturbed_episode_records_the_experts_actions():
+    plain = run_episode("move rxbar chocolate near coke can", 3, render=False)
+    perturbed = run_episode("move rxbar chocolate near coke can", 3, render=False, perturb=0.3)
+    assert plain.result["perturbed_steps"] == 0 and _paused_moves(plain) == 0
+    # pauses: the arm stands still while the recorded action is the expert's move; the episode still succeeds
+    assert perturbed.success and perturbed.result["perturbed_steps"] >= 5 and _paused_moves(perturbed) >= 2
+    assert len(perturbed.actions) > len(plain.actions)
+    assert ActionSpace().to_bins(perturbed.actions)[1] == 0  # recorded actions stay inside the ranges
+    # the human demonstrator is never perturbed
+    human = run_episode("move rxbar chocolate near coke can", 3, embodiment="human", render=False, perturb=0.3)
+    assert human.result["perturbed_steps"] == 0
+
+
+def test_perturbation_leaves_terminate_and_approaches_alone():
+    from v2r.actions import make_action
+    from v2r.sim.experts import Perturbation
+
+    p = Perturbation(0.99, np.random.default_rng(0))
+    stop = make_action(Mode.TERMINATE)
+    assert all(np.array_equal(p.executed(stop), stop) for _ in range(20)) and p.steps == 0
+    approach = make_action(Mode.ARM, (0.01, 0.0, -0.005), (0.0, 0.0, 0.0), 1.0)  # short: near a waypoint
+    kinds = set()
+    for _ in range(200):
+        out = p.executed(approach)
+        if not np.array_equal(out, approach):
+            kinds.add(p.kind)
+            np.testing.assert_array_equal(out[1:7], 0.0)  # only pauses here, never a nudge
+            assert out[7] == approach[7]  # the gripper command is kept
+    assert kinds == {"pause"}
+    cruise = make_action(Mode.ARM, (0.04, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    outs = [p.executed(cruise) for _ in range(200)]
+    nudges = [o[1:4] - cruise[1:4] for o in outs if np.any(o[1:4] != 0) and not np.array_equal(o, cruise)]
+    assert len(nudges) >= 20 and max(np.linalg.norm(n) for n in nudges) <= Perturbation.NUDGE_RADIUS + 1e-9
+    with pytest.raises(ValueError, match="rate"):
+        Perturbation(1.0, np.random.default_rng(0))

@@ -376,6 +376,61 @@ class HumanDemo:
         return make_action(Mode.ARM, tuple(p1 - pos), tuple(rotvec_to_action_rot(rv)), c)
 
 
+# --- perturbed execution (DART) ----------------------------------------------------------------------------
+
+class Perturbation:
+    """Executes something other than the robot expert's action for a few steps, while the episode records the
+    expert's action at every step (Laskey et al. 2017, "DART: noise injection for robust imitation learning").
+
+    Why: the unperturbed demonstrations show still frames only with a "keep still" target (the expert waiting
+    for its gripper), and a policy trained on them stands still in half of its closed-loop steps. Pauses show
+    still frames away from any grasp with the expert's "go on" as the target; nudges show the arm off the
+    expert's path with the way back as the target. At rate 0.05 it did not reduce the stalls (README,
+    "Perturbed demonstrations"), so the shipped data is unperturbed.
+
+    Each arm step starts a perturbation with probability ``rate``: half of them a pause of 2–5 steps (no motion,
+    the gripper command kept), half a nudge of 1–2 steps (a random offset of up to 2 cm on top of the expert's
+    motion, only while it cruises between waypoints, so nothing near a grasp is knocked).
+    """
+
+    PAUSE_STEPS = (2, 5)
+    NUDGE_STEPS = (1, 2)
+    NUDGE_RADIUS = 0.02  # metres
+    CRUISE = 0.03  # an expert step at least this long is a move between waypoints, not an approach
+
+    def __init__(self, rate: float, rng: np.random.Generator) -> None:
+        if not 0.0 <= rate < 1.0:
+            raise ValueError(f"perturbation rate must be in [0, 1), got {rate}")
+        self.rate, self.rng = rate, rng
+        self.kind, self.left, self.offset = "", 0, np.zeros(3)
+        self.steps = 0  # perturbed steps so far
+
+    def executed(self, action: np.ndarray) -> np.ndarray:
+        """The action to execute in place of the expert's ``action`` (returned unchanged when unperturbed)."""
+        if int(action[0]) != Mode.ARM:
+            self.left = 0
+            return action
+        cruising = float(np.linalg.norm(action[1:4])) >= self.CRUISE
+        if self.left == 0 and self.rate > 0 and self.rng.random() < self.rate:
+            if self.rng.random() < 0.5:
+                self.kind, self.left = "pause", int(self.rng.integers(self.PAUSE_STEPS[0], self.PAUSE_STEPS[1] + 1))
+            elif cruising:
+                direction = self.rng.normal(size=3)
+                self.offset = direction / np.linalg.norm(direction) * self.rng.uniform(0.0, self.NUDGE_RADIUS)
+                self.kind, self.left = "nudge", int(self.rng.integers(self.NUDGE_STEPS[0], self.NUDGE_STEPS[1] + 1))
+        if self.left == 0 or (self.kind == "nudge" and not cruising):
+            self.left = 0
+            return action
+        self.left -= 1
+        self.steps += 1
+        out = action.copy()
+        if self.kind == "pause":
+            out[1:7] = 0.0
+        else:
+            out[1:4] = np.clip(out[1:4] + self.offset, -0.0499, 0.0499)
+        return out
+
+
 # --- whole episodes ----------------------------------------------------------------------------------------
 
 @dataclass
@@ -392,12 +447,15 @@ class Episode:
 
 def run_episode(task: str, seed: int, *, scene_seed: int | None = None, embodiment: str = "robot",
                 camera: str = "head", image_size: int = 128, transfer_object: str | None = None,
-                max_steps: int = 120, render: bool = True) -> Episode:
+                max_steps: int = 120, render: bool = True, perturb: float = 0.0) -> Episode:
     """One scripted episode of ``task``: the robot expert (embodiment="robot") or the simulated human.
 
     ``seed`` drives the demonstrator (speed, noise, approach side, the hand's look); ``scene_seed``
     (default: ``seed``) the scene. ``camera`` "head" or "hindsight" (the human filmed from a randomised
     robot-like view). ``render=False`` skips the camera (for measuring success quickly; frames are empty).
+    ``perturb`` > 0 executes the robot expert's actions through a ``Perturbation`` of that rate (its own seed
+    stream, so the scene and the plan stay those of the unperturbed episode); the recorded actions are the
+    expert's, and ``result["perturbed_steps"]`` counts the steps that executed something else.
     """
     scene_seed = seed if scene_seed is None else scene_seed
     rng = np.random.default_rng([int(seed), 1])
@@ -409,15 +467,16 @@ def run_episode(task: str, seed: int, *, scene_seed: int | None = None, embodime
     with Env(task, scene_seed, image_size, embodiment=embodiment, camera=camera,
              transfer_object=transfer_object, hand_style=hand_style) as env:
         demo = (RobotExpert if embodiment == "robot" else HumanDemo)(env.spec, env, rng)
+        perturbation = Perturbation(perturb if embodiment == "robot" else 0.0, np.random.default_rng([int(seed), 3]))
         frames, actions, proprio = [], [], []
         while True:
             frames.append(env.observe() if render else np.zeros((1, 1, 3), np.uint8))
             proprio.append(env.proprio())
             a = demo.act(env) if len(actions) < max_steps - 1 else make_action(Mode.TERMINATE)
             actions.append(a)
-            env.step(a)
+            env.step(perturbation.executed(a))
             if int(a[0]) == Mode.TERMINATE:
                 break
-        result = env.evaluate()
+        result = {**env.evaluate(), "perturbed_steps": perturbation.steps}
     return Episode(np.stack(frames), np.stack(actions).astype(np.float32), np.stack(proprio).astype(np.float32),
                    result)
