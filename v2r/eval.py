@@ -244,7 +244,7 @@ def print_tables(report: dict, console) -> None:
     table.add_column("overall", justify="right", style="bold")
     table.add_column("steps still", justify="right")
     for row in t["success"]:
-        table.add_row(row["model"], row["prompts"], *[_pct(row[v]) for v in t["verbs"]], _pct(row["overall"]), _pct(row.get("still", float("nan"))))
+        table.add_row(row["model"], row["prompts"], *[_pct(row[v]) for v in t["verbs"]], _pct(row["overall"]), _pct(row["still"]))
     console.print(table)
     partial = Table(title="Partial success (Fig. 7): share of trials reaching each milestone, in order "
                     "(3 = released at the right place, or the drawer/bottle state; see v2r.sim.tasks)")
