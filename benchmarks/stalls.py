@@ -14,6 +14,11 @@ and for the others (moving):
 
 High P(no motion) at still steps means the policy is sure it should wait there (it takes the state for a grasp or
 a waypoint); a split z means it cannot tell whether to go down or up.
+
+It also prints P(terminate), the mode's terminate probability, at the steps before the task is done and at those
+after (every milestone but *terminated* met, judged by the simulator before each step), and how often it is above
+0.5, where the argmax mode says terminate: a policy that knows it is done but never says so shows a higher
+P(terminate) after than before, still below 0.5.
 """
 
 from __future__ import annotations
@@ -43,29 +48,40 @@ def main() -> None:
     model, config, space, meta = load_checkpoint(args.checkpoint)
     model = prepare_for_inference(model, "fp32")[0]
     render_size = int(meta.get("data", {}).get("image_size", 128))
-    zero = int(space.to_bins(np.zeros(11, np.float32))[0][1])  # the bin of no motion
+    zero_bins = space.to_bins(np.zeros(11, np.float32))[0]
+    zero, terminate_bin = int(zero_bins[1]), int(zero_bins[0])  # the bins of no motion and of mode 0, terminate
     probs: list[np.ndarray] = []
+    p_terminate: list[float] = []
     decode = model._decode
 
     def recording(logits: torch.Tensor):
-        probs.append(logits[0, 1:4].float().softmax(-1).numpy())  # first horizon step, (3, K)
+        first = logits[0].float().softmax(-1)  # first horizon step, (A, K)
+        probs.append(first[1:4].numpy())
+        p_terminate.append(float(first[0, terminate_bin]))
         return decode(logits)
 
     model._decode = recording
     rows = {"still": [], "moving": []}
+    terminate_rows: dict[bool, list[float]] = {False: [], True: []}  # task done before the step → P(terminate)
     for trial in plan_trials("paper9", ["human"], args.trials, args.seed):
         probs.clear()
+        p_terminate.clear()
         prompt = prompt_from_frames(make_prompt_video(trial, render_size), n=config.model.prompt_frames, size=config.model.image_size)
         motions: list[float] = []
+        done: list[bool] = []
         with Env(trial.task, trial.scene_seed, render_size) as env:
             step = env.step
 
-            def logging_step(action, step=step):
+            def logging_step(action, step=step, env=env):
+                milestones = env.evaluate()["milestones"]
+                done.append(all(v for k, v in milestones.items() if k != "terminated"))
                 motions.append(np.nan if int(action[0]) == Mode.TERMINATE else float(np.linalg.norm(action[1:4])))
                 step(action)
 
             env.step = logging_step
             run_rollout(model, env, [prompt], max_steps=args.max_steps, keep_frames=False)
+        for p, d in zip(p_terminate, done):
+            terminate_rows[d].append(p)
         for p, m in zip(probs, motions):
             if m != m:  # terminate
                 continue
@@ -79,6 +95,10 @@ def main() -> None:
         if v:
             a = np.array(v, dtype=np.float64)
             print(f"{kind:>6}: {len(v) / total:5.1%} of steps   P(no motion) x,y {a[:, 0].mean():.2f}   z split {a[:, 1].mean():5.1%}")
+    for is_done, v in terminate_rows.items():
+        if v:
+            a = np.array(v)
+            print(f"P(terminate) {'after' if is_done else 'before'} the task is done: mean {a.mean():.3f}, > 0.5 in {(a > 0.5).mean():5.1%} of {len(a)} steps")
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@
 
     python benchmarks/train_throughput.py                 # a synthetic dataset at the preset's image size
     python benchmarks/train_throughput.py --data data/sim --steps 10
+    python benchmarks/train_throughput.py --image-size 128 --patch-size 16    # another frame size, as `v2r train` takes
 """
 
 from __future__ import annotations
@@ -66,10 +67,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=6, help="timed steps per setting")
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--batch-size", type=int, default=None, help="samples per step (default: the preset's)")
+    for name in ("image-size", "patch-size", "state-frames"):
+        parser.add_argument(f"--{name}", type=int, default=None, help="as `v2r train` takes it (default: the preset's)")
     args = parser.parse_args()
     config = get_preset("tiny")
     if args.batch_size:
         config = config.replace(train={"batch_size": args.batch_size})
+    model = {k: v for k in ("image_size", "patch_size", "state_frames") if (v := getattr(args, k)) is not None}
+    if model:
+        config = config.replace(model=model)
     with tempfile.TemporaryDirectory() as tmp:
         root = args.data
         if root is None:
@@ -85,7 +91,9 @@ def main() -> None:
             "bf16, 1 timestep/pair": dict(samples_per_pair=1, precision="bf16"),
             f"fp32, {shared} timesteps/pair": dict(samples_per_pair=shared, precision="fp32"),
         }
-        print(f"tiny preset, {config.train.batch_size} samples/step, {torch.get_num_threads()} threads, {args.steps} timed steps each")
+        m = config.model
+        print(f"tiny preset, {m.image_size} px, patch {m.patch_size}, {m.state_frames} state frames, {config.train.batch_size} samples/step, "
+              f"{torch.get_num_threads()} threads, {args.steps} timed steps each")
         results = {}
         for name, kw in settings.items():
             results[name] = r = measure(dataset, config, steps=args.steps, warmup=args.warmup, **kw)

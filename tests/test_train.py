@@ -118,6 +118,20 @@ def test_bad_inputs_are_user_errors(data, tmp_path):
         train(_opts(data, tmp_path / "run", mixture="robt=1"))
     with pytest.raises(UserError, match="multiple"):
         train(_opts(data, tmp_path / "run", batch_size=7))
+    with pytest.raises(UserError, match="--image-size 30 must be a multiple of --patch-size 8"):
+        train(_opts(data, tmp_path / "run", image_size=30, patch_size=8))
+
+
+def test_image_and_patch_size_override_the_preset():
+    from v2r.train import requested_config
+
+    m = requested_config(TrainOptions(data=Path("d"), out=Path("o"), image_size=96, patch_size=12, state_frames=6)).model
+    assert (m.image_size, m.patch_size, m.tokens_per_frame, m.state_frames) == (96, 12, 64, 6)
+    assert requested_config(TrainOptions(data=Path("d"), out=Path("o"))).model == get_preset("tiny").model
+    with pytest.raises(UserError, match="conv stem's stride 4"):
+        requested_config(TrainOptions(data=Path("d"), out=Path("o"), image_size=96, patch_size=6))
+    with pytest.raises(UserError, match="--state-frames must be ≥ 1"):
+        requested_config(TrainOptions(data=Path("d"), out=Path("o"), state_frames=0))
 
 
 def test_cli_error_is_one_line(tmp_path):

@@ -166,6 +166,9 @@ def train(
     no_vtcl: bool = typer.Option(False, "--no-vtcl", help="Switch off the video-text contrastive loss."),
     no_aux: bool = typer.Option(False, "--no-aux", help="Switch off all three auxiliary losses."),
     init_vit: Optional[Path] = typer.Option(None, "--init-vit", help="Pretrained ViT weights (timm names, safetensors)."),
+    image_size: Optional[int] = typer.Option(None, "--image-size", help="Side of the frames in pixels (default: the preset's)."),
+    patch_size: Optional[int] = typer.Option(None, "--patch-size", help="Pixels per ViT patch side (default: the preset's)."),
+    state_frames: Optional[int] = typer.Option(None, "--state-frames", help="Robot frames the policy sees at each step, k (default: the preset's)."),
     precision: str = typer.Option("bf16", help="bf16 (autocast where supported) or fp32."),
     device: Optional[str] = typer.Option(None, help="cpu or cuda (default: cuda when available)."),
     log_every: Optional[int] = typer.Option(None, "--log-every", help="Steps between metrics lines."),
@@ -193,7 +196,8 @@ def train(
     disabled = AUX_LOSSES if no_aux else tuple(n for n, off in zip(AUX_LOSSES, (no_tcc, no_vvcl, no_vtcl)) if off)
     opts = TrainOptions(
         data=data, out=out, preset=preset, policy=policy, steps=steps, batch_size=batch_size, lr=lr, mixture=mixture,
-        disable_losses=disabled, seed=seed, init_vit=init_vit, precision=precision, device=device, resume=resume,
+        disable_losses=disabled, seed=seed, init_vit=init_vit, image_size=image_size, patch_size=patch_size, state_frames=state_frames,
+        precision=precision, device=device, resume=resume,
         log_every=log_every, val_every=val_every, checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints,
         extra_train={} if warmup_steps is None else {"warmup_steps": warmup_steps},
     )

@@ -76,6 +76,9 @@ class TrainOptions:
     checkpoint_every: int | None = None
     keep_checkpoints: int = 3  # older step directories are removed; 0 keeps all
     cache_dir: Path | None = None  # decoded-frame cache; default DATA/cache/<image size>
+    image_size: int | None = None  # the frames' side in pixels (default: the preset's)
+    patch_size: int | None = None  # pixels per ViT patch side (default: the preset's)
+    state_frames: int | None = None  # k, the robot's frames the policy sees at each step (default: the preset's)
     extra_train: dict = field(default_factory=dict)  # further TrainConfig overrides
 
 
@@ -104,6 +107,16 @@ def requested_config(opts: TrainOptions, base: Config | None = None) -> Config:
             train[name] = getattr(opts, name)
     if opts.mixture is not None:
         train["mixture"] = parse_mixture(opts.mixture)
+    model = {name: getattr(opts, name) for name in ("image_size", "patch_size", "state_frames") if getattr(opts, name) is not None}
+    if model:
+        config = config.replace(model=model)
+        m = config.model
+        stride = 2**m.conv_stem_layers
+        if m.state_frames < 1:
+            raise UserError(f"--state-frames must be ≥ 1, got {m.state_frames}")
+        if m.image_size < 1 or m.patch_size < 1 or m.image_size % m.patch_size or m.patch_size % stride:
+            raise UserError(f"--image-size {m.image_size} must be a multiple of --patch-size {m.patch_size}, "
+                            f"and the patch size a multiple of the conv stem's stride {stride}")
     if opts.policy == "bcz" and base is None and opts.config is None:
         # BC-Z trains with its own published optimiser unless the command line says otherwise, and samples
         # timesteps uniformly: it has no terminate action, so there is no final step to learn.
