@@ -23,11 +23,10 @@ import torch
 
 from v2r.actions import ActionSpace
 from v2r.checkpoint import build_policy
-from v2r.config import get_preset
 from v2r.data.episodes import load_dataset
 from v2r.data.loader import BatchBuilder, FrameCache, PairedLoader
 from v2r.data.sampling import PairSampler
-from v2r.train import make_optimizer, train_step
+from v2r.train import TrainOptions, make_optimizer, requested_config, train_step
 
 
 def measure(dataset, config, *, samples_per_pair: int, precision: str, steps: int, warmup: int) -> dict:
@@ -70,12 +69,9 @@ def main() -> None:
     for name in ("image-size", "patch-size", "state-frames"):
         parser.add_argument(f"--{name}", type=int, default=None, help="as `v2r train` takes it (default: the preset's)")
     args = parser.parse_args()
-    config = get_preset("tiny")
-    if args.batch_size:
-        config = config.replace(train={"batch_size": args.batch_size})
-    model = {k: v for k in ("image_size", "patch_size", "state_frames") if (v := getattr(args, k)) is not None}
-    if model:
-        config = config.replace(model=model)
+    # The tiny preset with the overrides, checked, exactly as `v2r train` builds its config.
+    config = requested_config(TrainOptions(data=Path("."), out=Path("."), batch_size=args.batch_size, image_size=args.image_size,
+                                           patch_size=args.patch_size, state_frames=args.state_frames))
     with tempfile.TemporaryDirectory() as tmp:
         root = args.data
         if root is None:
