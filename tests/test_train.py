@@ -122,7 +122,7 @@ def test_bad_inputs_are_user_errors(data, tmp_path):
         train(_opts(data, tmp_path / "run", image_size=30, patch_size=8))
 
 
-def test_image_and_patch_size_override_the_preset():
+def test_frame_size_patch_size_and_state_frames_override_the_preset():
     from v2r.train import requested_config
 
     m = requested_config(TrainOptions(data=Path("d"), out=Path("o"), image_size=96, patch_size=12, state_frames=6)).model
