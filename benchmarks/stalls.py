@@ -32,7 +32,7 @@ from v2r.actions import Mode
 from v2r.checkpoint import load_checkpoint
 from v2r.data.prompt import prompt_from_frames
 from v2r.eval import make_prompt_video, plan_trials
-from v2r.rollout import STILL_M, prepare_for_inference, run_rollout
+from v2r.rollout import is_still, prepare_for_inference, run_rollout
 from v2r.sim.env import Env
 
 
@@ -67,7 +67,7 @@ def main() -> None:
         probs.clear()
         p_terminate.clear()
         prompt = prompt_from_frames(make_prompt_video(trial, render_size), n=config.model.prompt_frames, size=config.model.image_size)
-        motions: list[float] = []
+        stills: list[bool | None] = []  # None: a terminate step
         done: list[bool] = []
         with Env(trial.task, trial.scene_seed, render_size) as env:
             step = env.step
@@ -75,20 +75,20 @@ def main() -> None:
             def logging_step(action, step=step, env=env):
                 milestones = env.evaluate()["milestones"]
                 done.append(all(v for k, v in milestones.items() if k != "terminated"))
-                motions.append(np.nan if int(action[0]) == Mode.TERMINATE else float(np.linalg.norm(action[1:4])))
+                stills.append(None if int(action[0]) == Mode.TERMINATE else is_still(action))
                 step(action)
 
             env.step = logging_step
             run_rollout(model, env, [prompt], max_steps=args.max_steps, keep_frames=False)
         for p, d in zip(p_terminate, done):
             terminate_rows[d].append(p)
-        for p, m in zip(probs, motions):
-            if m != m:  # terminate
+        for p, still in zip(probs, stills):
+            if still is None:
                 continue
             near_zero = p[:, zero - 2 : zero + 3].sum(-1)
             z_split = p[2, : zero - 10].sum() >= 0.15 and p[2, zero + 11 :].sum() >= 0.15
-            rows["still" if m < STILL_M else "moving"].append((near_zero[:2].mean(), z_split))
-        print(f"{trial.task}: {sum(m < STILL_M for m in motions if m == m)} of {len(motions)} steps still", flush=True)
+            rows["still" if still else "moving"].append((near_zero[:2].mean(), z_split))
+        print(f"{trial.task}: {sum(s is True for s in stills)} of {len(stills)} steps still", flush=True)
     total = sum(len(v) for v in rows.values())
     print(f"\n{args.checkpoint}, seed {args.seed}, {total} arm steps")
     for kind, v in rows.items():

@@ -26,6 +26,11 @@ DEFAULT_MAX_STEPS = 120  # 24 s at 5 Hz: every scripted expert finishes well wit
 STILL_M = 0.003
 
 
+def is_still(action: np.ndarray) -> bool:
+    """An arm step (not a terminate) whose motion moves the end effector less than ``STILL_M``."""
+    return int(action[0]) != Mode.TERMINATE and float(np.linalg.norm(action[1:4])) < STILL_M
+
+
 def prepare_for_inference(
     model: torch.nn.Module, precision: str = "auto", *, pack: bool = True, decoding: str | None = None
 ) -> tuple[torch.nn.Module, str]:
@@ -146,7 +151,7 @@ def run_rollout(
                 episode = model.start_episode(torch.from_numpy(prompts[which]))
                 continue
             env.step(action)
-            result.still_steps += int(mode != Mode.TERMINATE and float(np.linalg.norm(action[1:4])) < STILL_M)
+            result.still_steps += is_still(action)
             if mode == Mode.TERMINATE:
                 result.terminated = True
                 break
