@@ -64,6 +64,8 @@ def test_collect_resume_and_interrupt(tmp_path):
         collect(out, **{**ARGS, "seed": 4})
     with pytest.raises(UserError, match="perturb=0.0"):  # perturbed episodes never mix with unperturbed ones
         collect(out, **{**ARGS, "perturb": 0.05})
+    with pytest.raises(UserError, match="stop_when_done=False"):
+        collect(out, **{**ARGS, "stop_when_done": True})
 
 
 def test_cli_reports_bad_suite_in_one_line(tmp_path):

@@ -226,3 +226,22 @@ def test_only_the_mode_of_a_terminate_target_is_learned():
     moved = copy.deepcopy(batch)
     moved["actions"][1, 1, 0, 0] = model.terminate_bin + 1
     assert not torch.allclose(model(moved)[1]["loss_ce"], base)  # and the terminate mode itself does
+
+
+def test_terminate_weight_weighs_the_terminate_mode_target_in_the_average():
+    model = make_model().eval()
+    batch = synthetic_batch(MICRO, pairs=2, samples=2)
+    batch["actions"][..., 0] = model.terminate_bin + 100
+    batch["actions"][1, 1, 0, 0] = model.terminate_bin
+
+    def ce(weight: float) -> torch.Tensor:
+        weighted = make_model(MICRO.replace(losses={"terminate_weight": weight})).eval()
+        weighted.load_state_dict(model.state_dict())
+        return weighted(batch)[1]["loss_ce"].double()
+
+    targets = batch["actions"].flatten(0, 1)
+    others = int((batch["action_mask"].flatten(0, 1)[..., None] & model.executed(targets)).sum()) - 1
+    l0, l1, l3 = ce(0.0), ce(1.0), ce(3.0)
+    nll = l1 * (others + 1) - others * l0  # the terminate target's own cross-entropy
+    assert not torch.isclose(l0, l1) and nll > 0.1
+    assert torch.isclose(l3, (others * l0 + 3 * nll) / (others + 3), rtol=1e-4)

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -132,6 +133,20 @@ def test_frame_size_patch_size_and_state_frames_override_the_preset():
         requested_config(TrainOptions(data=Path("d"), out=Path("o"), image_size=96, patch_size=6))
     with pytest.raises(UserError, match="--state-frames must be ≥ 1"):
         requested_config(TrainOptions(data=Path("d"), out=Path("o"), state_frames=0))
+    assert requested_config(TrainOptions(data=Path("d"), out=Path("o"), terminate_weight=4.0)).losses.terminate_weight == 4.0
+    with pytest.raises(UserError, match="--terminate-weight must be ≥ 0"):
+        requested_config(TrainOptions(data=Path("d"), out=Path("o"), terminate_weight=-1.0))
+
+
+def test_frames_larger_than_the_stored_ones_are_warned_about(data, tmp_path):
+    from rich.console import Console
+
+    console = Console(record=True, width=300)
+    train(_opts(data, tmp_path / "run", image_size=64, steps=1), console)
+    assert "stores 32 px frames; training at 64 px upsamples them" in console.export_text()
+    console = Console(record=True, width=300)
+    train(_opts(data, tmp_path / "same", steps=1), console)
+    assert "upsamples" not in console.export_text()
 
 
 def test_cli_error_is_one_line(tmp_path):
@@ -142,6 +157,25 @@ def test_cli_error_is_one_line(tmp_path):
     result = CliRunner().invoke(app, ["train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "run")])
     assert result.exit_code == 2
     assert "not a v2r dataset" in result.output and "Traceback" not in result.output
+
+
+def test_cli_passes_the_recipe_options_into_the_config(monkeypatch, tmp_path):
+    from typer.testing import CliRunner
+
+    import v2r.train
+    from v2r.cli import app
+    from v2r.train import requested_config
+
+    seen = []
+    monkeypatch.setattr(v2r.train, "train", lambda opts, console: seen.append(requested_config(opts)) or SimpleNamespace(status="finished"))
+    args = ["train", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--state-frames", "8", "--hold-steps", "8",
+            "--terminate-weight", "4", "--warmup-steps", "200"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    config = seen[0]
+    assert (config.model.state_frames, config.train.final_hold_steps, config.losses.terminate_weight, config.train.warmup_steps) == (8, 8, 4.0, 200)
+    result = CliRunner().invoke(app, args[:-6] + ["--hold-steps", "-1"])
+    assert result.exit_code == 2 and "--hold-steps (final_hold_steps) must be ≥ 0" in result.output
 
 
 def test_paper_preset_builds_and_takes_a_step_on_the_meta_device():

@@ -87,6 +87,7 @@ def collect(
     workers: int = typer.Option(1, help="Parallel worker processes, each with its own PyBullet client."),
     image_size: int = typer.Option(128, "--image-size", help="Camera image side in pixels."),
     perturb: float = typer.Option(0.0, help="Per-step chance that the robot expert's execution is perturbed (a pause or a nudge; DART) while its own action is recorded."),
+    stop_when_done: bool = typer.Option(False, "--stop-when-done", help="The robot expert terminates as soon as terminating succeeds (the task is done), before its retreat."),
     preview: bool = typer.Option(False, "--preview", help="Also write preview.png: a contact sheet per task."),
 ) -> None:
     """Run the scripted robot expert and the simulated human hand in PyBullet → a paired dataset.
@@ -117,7 +118,8 @@ def collect(
 
         try:
             summary = run_collect(out, suite=suite, episodes=episodes, embodiment=embodiment, seed=seed,
-                                  workers=workers, image_size=image_size, perturb=perturb, progress=on_episode)
+                                  workers=workers, image_size=image_size, perturb=perturb,
+                                  stop_when_done=stop_when_done, progress=on_episode)
         except KeyboardInterrupt:
             bar.stop()
             err_console.print(f"[yellow]interrupted[/]: {out} is a valid partial dataset; rerun the same command to finish it")
@@ -169,6 +171,8 @@ def train(
     image_size: Optional[int] = typer.Option(None, "--image-size", help="Side of the frames in pixels (default: the preset's)."),
     patch_size: Optional[int] = typer.Option(None, "--patch-size", help="Pixels per ViT patch side (default: the preset's)."),
     state_frames: Optional[int] = typer.Option(None, "--state-frames", help="Robot frames the policy sees at each step, k (default: the preset's)."),
+    hold_steps: Optional[int] = typer.Option(None, "--hold-steps", help="Steps past an episode's end, holding its last frame, that final-step draws may land on (default: the preset's)."),
+    terminate_weight: Optional[float] = typer.Option(None, "--terminate-weight", help="Weight of a terminate action's mode target in the action loss; every other target weighs 1 (default: the preset's)."),
     precision: str = typer.Option("bf16", help="bf16 (autocast where supported) or fp32."),
     device: Optional[str] = typer.Option(None, help="cpu or cuda (default: cuda when available)."),
     log_every: Optional[int] = typer.Option(None, "--log-every", help="Steps between metrics lines."),
@@ -197,9 +201,9 @@ def train(
     opts = TrainOptions(
         data=data, out=out, preset=preset, policy=policy, steps=steps, batch_size=batch_size, lr=lr, mixture=mixture,
         disable_losses=disabled, seed=seed, init_vit=init_vit, image_size=image_size, patch_size=patch_size, state_frames=state_frames,
-        precision=precision, device=device, resume=resume,
+        terminate_weight=terminate_weight, precision=precision, device=device, resume=resume,
         log_every=log_every, val_every=val_every, checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints,
-        extra_train={} if warmup_steps is None else {"warmup_steps": warmup_steps},
+        extra_train={k: v for k, v in (("warmup_steps", warmup_steps), ("final_hold_steps", hold_steps)) if v is not None},
     )
     result = run_training(opts, console)
     if result.status == "interrupted":

@@ -89,7 +89,7 @@ def _failed_path(root: Path, job_id: str) -> Path:
     return root / "failed" / f"{job_id}.json"
 
 
-def run_job(job: Job, root: str, image_size: int, perturb: float = 0.0) -> dict:
+def run_job(job: Job, root: str, image_size: int, perturb: float = 0.0, stop_when_done: bool = False) -> dict:
     """Run one episode and write it (or its failure record). Returns the record. Runs in a worker."""
     from v2r.sim.experts import run_episode
     from v2r.sim.tasks import get_task
@@ -97,7 +97,8 @@ def run_job(job: Job, root: str, image_size: int, perturb: float = 0.0) -> dict:
     t0 = time.perf_counter()
     spec = get_task(job.task)
     ep = run_episode(job.task, job.seed, scene_seed=job.scene_seed, embodiment=job.embodiment,
-                     camera="hindsight" if job.source == "hindsight" else "head", image_size=image_size, perturb=perturb)
+                     camera="hindsight" if job.source == "hindsight" else "head", image_size=image_size, perturb=perturb,
+                     stop_when_done=stop_when_done)
     record = {
         "id": job.id, "index": job.index, "task": job.task, "verb": spec.verb, "instruction": spec.instruction,
         "embodiment": job.embodiment, "source": job.source, "seed": job.seed, "scene_seed": job.scene_seed,
@@ -120,7 +121,8 @@ def _worker(args) -> dict:
     return run_job(*args)
 
 
-def _meta(suite: str, episodes: int, embodiment: str, seed: int, image_size: int, perturb: float, root: Path) -> dict:
+def _meta(suite: str, episodes: int, embodiment: str, seed: int, image_size: int, perturb: float,
+          stop_when_done: bool, root: Path) -> dict:
     failed: dict[str, dict[str, int]] = {}
     skipped = 0
     fdir = root / "failed"
@@ -134,7 +136,7 @@ def _meta(suite: str, episodes: int, embodiment: str, seed: int, image_size: int
             failed[r["task"]][r["embodiment"]] += 1
     return {
         "suite": suite, "seed": seed, "embodiment": embodiment, "episodes_requested": episodes,
-        "image_size": image_size, "perturb": perturb, "control_hz": CONTROL_HZ, "fps": CONTROL_HZ,
+        "image_size": image_size, "perturb": perturb, "stop_when_done": stop_when_done, "control_hz": CONTROL_HZ, "fps": CONTROL_HZ,
         "action_space": ActionSpace().to_dict(), "proprio": list(PROPRIO_NAMES),
         "failed": failed, "skipped_colocated": skipped,
     }
@@ -148,8 +150,9 @@ def _check_same_run(root: Path, args: dict) -> None:
         old = json.loads(index.read_text())
     except json.JSONDecodeError:
         return  # rebuilt from the episodes on disk below
-    old.setdefault("perturb", 0.0)  # datasets collected before --perturb existed
-    for k in ("suite", "seed", "embodiment", "image_size", "perturb"):
+    old.setdefault("perturb", 0.0)  # datasets collected before these options existed
+    old.setdefault("stop_when_done", False)
+    for k in ("suite", "seed", "embodiment", "image_size", "perturb", "stop_when_done"):
         if k in old and old[k] != args[k]:
             raise UserError(f"{root}: holds a dataset collected with {k}={old[k]!r}, not {args[k]!r}; "
                             f"use another --out or the same arguments to resume it")
@@ -157,7 +160,7 @@ def _check_same_run(root: Path, args: dict) -> None:
 
 def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, embodiment: str = "both",
             seed: int = 0, workers: int = 1, image_size: int = 128, perturb: float = 0.0,
-            progress: Callable[[dict, int, int], None] | None = None) -> dict:
+            stop_when_done: bool = False, progress: Callable[[dict, int, int], None] | None = None) -> dict:
     """Collect (or resume) a dataset into ``out``. ``progress(record, done, total)`` is called per episode.
 
     Returns a summary: per (task, embodiment) counts of written / failed episodes, frames, seconds."""
@@ -172,9 +175,10 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
     if root.exists() and not root.is_dir():
         raise UserError(f"{root}: exists and is not a directory")
     root.mkdir(parents=True, exist_ok=True)
-    args = {"suite": suite, "seed": seed, "embodiment": embodiment, "image_size": image_size, "perturb": perturb}
+    args = {"suite": suite, "seed": seed, "embodiment": embodiment, "image_size": image_size, "perturb": perturb,
+            "stop_when_done": stop_when_done}
     _check_same_run(root, args)
-    write_index(root, _meta(suite, episodes, embodiment, seed, image_size, perturb, root))
+    write_index(root, _meta(suite, episodes, embodiment, seed, image_size, perturb, stop_when_done, root))
 
     def done_already(job: Job) -> bool:
         return episode_exists(root, job.id) or _failed_path(root, job.id).is_file()
@@ -205,7 +209,7 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
                         write_json_atomic(_failed_path(root, j.id), {**asdict(j), "skipped": True, "success": False})
                         handle({**asdict(j), "skipped": True, "success": False, "length": 0, "seconds": 0.0})
                 phase = runnable
-            work = [(j, str(root), image_size, perturb) for j in phase]
+            work = [(j, str(root), image_size, perturb, stop_when_done) for j in phase]
             results = pool.imap_unordered(_worker, work) if pool else map(_worker, work)
             for rec in results:
                 handle(rec)
@@ -214,7 +218,7 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
             pool.terminate()
             pool.join()
         # rebuilt from disk: whatever finished is in, whatever did not is not
-        write_index(root, _meta(suite, episodes, embodiment, seed, image_size, perturb, root))
+        write_index(root, _meta(suite, episodes, embodiment, seed, image_size, perturb, stop_when_done, root))
     return summarize(root, new_records, time.perf_counter() - t0)
 
 

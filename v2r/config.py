@@ -63,6 +63,10 @@ class LossConfig:
     tcc_divide_by_dim: bool = False
     tcc_normalize_indices: bool = False
     tcc_variance_aware: bool = False
+    # Not in the paper: the weight, in L_CE's average, of the mode target of a terminate action (every other
+    # target weighs 1). Only its mode is learned, so with 1 a terminate step counts 1/11 of any other step;
+    # 11 makes it count as one step (README, "Learning to terminate").
+    terminate_weight: float = 1.0
 
     @property
     def enabled(self) -> tuple[str, ...]:

@@ -79,6 +79,7 @@ class TrainOptions:
     image_size: int | None = None  # the frames' side in pixels (default: the preset's)
     patch_size: int | None = None  # pixels per ViT patch side (default: the preset's)
     state_frames: int | None = None  # k, the robot's frames the policy sees at each step (default: the preset's)
+    terminate_weight: float | None = None  # LossConfig.terminate_weight (default: the preset's)
     extra_train: dict = field(default_factory=dict)  # further TrainConfig overrides
 
 
@@ -101,6 +102,10 @@ def requested_config(opts: TrainOptions, base: Config | None = None) -> Config:
         config = config.replace(losses={name: False for name in opts.disable_losses})
     if not config.losses.enabled:
         raise UserError("every loss is switched off; keep at least one")
+    if opts.terminate_weight is not None:
+        if not opts.terminate_weight >= 0:
+            raise UserError(f"--terminate-weight must be ≥ 0, got {opts.terminate_weight}")
+        config = config.replace(losses={"terminate_weight": opts.terminate_weight})
     train: dict = dict(opts.extra_train)
     for name in ("steps", "batch_size", "lr", "log_every", "val_every", "checkpoint_every"):
         if getattr(opts, name) is not None:
@@ -133,7 +138,7 @@ def requested_config(opts: TrainOptions, base: Config | None = None) -> Config:
     if not 0 <= t.final_step_fraction < 1:
         raise UserError(f"final_step_fraction must be in [0, 1), got {t.final_step_fraction}")
     if t.final_hold_steps < 0:
-        raise UserError(f"final_hold_steps must be ≥ 0, got {t.final_hold_steps}")
+        raise UserError(f"--hold-steps (final_hold_steps) must be ≥ 0, got {t.final_hold_steps}")
     if t.batch_size % t.timesteps_per_pair:
         raise UserError(f"--batch-size {t.batch_size} is not a multiple of the {t.timesteps_per_pair} timesteps per pair")
     return config
@@ -589,6 +594,9 @@ def train(
             f"on {device} ×{dist_info.world_size}, {opts.precision}; {n_train} training / {n_val} validation episodes, "
             f"pairs {train_loader.sampler.num_pairs}; losses {', '.join(config.losses.enabled)}"
         )
+        stored = dataset.meta.get("image_size")
+        if stored and config.model.image_size > stored:
+            console.print(f"[yellow]warning[/]: {opts.data} stores {stored} px frames; training at {config.model.image_size} px upsamples them")
     last_ckpt: Path | None = latest if start > 0 else None
     last_metrics: dict = {}
     status = "finished"

@@ -35,6 +35,20 @@ def test_seeded_episode_is_reproducible(embodiment, camera):
     assert not np.array_equal(a.actions[:5], c.actions[:5])
 
 
+@pytest.mark.parametrize("task", ["move rxbar chocolate near coke can", "open middle drawer"])
+def test_expert_that_stops_when_done_terminates_at_the_first_successful_step(task):
+    full = run_episode(task, 5, render=False)
+    stopped = run_episode(task, 5, render=False, stop_when_done=True)
+    assert stopped.success and len(stopped.actions) < len(full.actions)
+    np.testing.assert_array_equal(stopped.actions[:-1], full.actions[: len(stopped.actions) - 1])
+    assert int(stopped.actions[-1, 0]) == Mode.TERMINATE
+    # one step earlier the task was not done: terminating there fails
+    early = run_episode(task, 5, render=False, max_steps=len(stopped.actions) - 1)
+    assert not early.success
+    human = run_episode(task, 5, embodiment="human", render=False, stop_when_done=True)
+    assert len(human.actions) == len(run_episode(task, 5, embodiment="human", render=False).actions)
+
+
 def _paused_moves(ep) -> int:
     """Steps whose recorded action moves the arm ≥ 1 cm while the arm itself moved < 2 mm."""
     moved = np.linalg.norm(np.diff(ep.proprio[:, :3], axis=0), axis=1)

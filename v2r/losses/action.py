@@ -10,7 +10,8 @@ def action_ce(logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor | 
     """L_CE = −Σ_τ a_τ log â_τ, averaged over every unmasked (horizon step, action dimension).
 
     logits (..., H, A, K) float; targets (..., H, A) int64 bins; mask (..., H) bool, False = padding past the
-    episode's end (that step's A targets do not count), or (..., H, A) to leave out single targets.
+    episode's end (that step's A targets do not count), or (..., H, A) to leave out single targets, or float
+    (..., H, A) weights (a weighted average).
     """
     logp = F.log_softmax(logits.float(), dim=-1)
     nll = -logp.gather(-1, targets.unsqueeze(-1)).squeeze(-1)  # (..., H, A)
@@ -24,7 +25,7 @@ def _weights(per_target: torch.Tensor, mask: torch.Tensor | None) -> torch.Tenso
         return torch.ones_like(per_target, dtype=torch.float32)
     if mask.ndim == per_target.ndim - 1:
         mask = mask.unsqueeze(-1)
-    return mask.expand_as(per_target).float()
+    return mask.expand_as(per_target).to(torch.float32)
 
 
 @torch.no_grad()

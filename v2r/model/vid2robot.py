@@ -132,7 +132,9 @@ class Vid2Robot(nn.Module):
             # "no motion" at an episode's end showed the policy that a still arm stays still (README, "Learning
             # to terminate").
             mask = batch["action_mask"].flatten(0, 1)[..., None] & self.executed(targets)
-            terms["ce"] = action_ce(logits, targets, mask)
+            weights = mask.float()
+            weights[..., 0] *= torch.where(targets[..., 0] == self.terminate_bin, self.config.losses.terminate_weight, 1.0)
+            terms["ce"] = action_ce(logits, targets, weights)
             per_dim = action_accuracy(logits, targets, mask)
             metrics["action_accuracy"] = per_dim.mean()
             for name, acc in zip(self.action_space.names, per_dim):

@@ -447,7 +447,8 @@ class Episode:
 
 def run_episode(task: str, seed: int, *, scene_seed: int | None = None, embodiment: str = "robot",
                 camera: str = "head", image_size: int = 128, transfer_object: str | None = None,
-                max_steps: int = 120, render: bool = True, perturb: float = 0.0) -> Episode:
+                max_steps: int = 120, render: bool = True, perturb: float = 0.0,
+                stop_when_done: bool = False) -> Episode:
     """One scripted episode of ``task``: the robot expert (embodiment="robot") or the simulated human.
 
     ``seed`` drives the demonstrator (speed, noise, approach side, the hand's look); ``scene_seed``
@@ -472,7 +473,8 @@ def run_episode(task: str, seed: int, *, scene_seed: int | None = None, embodime
         while True:
             frames.append(env.observe() if render else np.zeros((1, 1, 3), np.uint8))
             proprio.append(env.proprio())
-            a = demo.act(env) if len(actions) < max_steps - 1 else make_action(Mode.TERMINATE)
+            done = stop_when_done and embodiment == "robot" and env.evaluate()["progress"] >= 3
+            a = demo.act(env) if len(actions) < max_steps - 1 and not done else make_action(Mode.TERMINATE)
             actions.append(a)
             env.step(perturbation.executed(a))
             if int(a[0]) == Mode.TERMINATE:
