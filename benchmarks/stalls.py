@@ -18,7 +18,8 @@ a waypoint); a split z means it cannot tell whether to go down or up.
 It also prints P(terminate), the mode's terminate probability, at the steps before the task is done and at those
 after (every milestone but *terminated* met, judged by the simulator before each step), and how often it is above
 0.5, where the argmax mode says terminate: a policy that knows it is done but never says so shows a higher
-P(terminate) after than before, still below 0.5.
+P(terminate) after than before, still below 0.5. Its percentiles say whether any threshold would separate the
+two: none does where the 99th percentile before is above the median after.
 """
 
 from __future__ import annotations
@@ -98,7 +99,9 @@ def main() -> None:
     for is_done, v in terminate_rows.items():
         if v:
             a = np.array(v)
-            print(f"P(terminate) {'after' if is_done else 'before'} the task is done: mean {a.mean():.3f}, > 0.5 in {(a > 0.5).mean():5.1%} of {len(a)} steps")
+            q = np.percentile(a, [10, 50, 90, 99])
+            print(f"P(terminate) {'after' if is_done else 'before'} the task is done: mean {a.mean():.3f}, > 0.5 in {(a > 0.5).mean():5.1%} of {len(a)} steps; "
+                  f"percentiles 10/50/90/99: {' / '.join(f'{x:.2f}' for x in q)}")
 
 
 if __name__ == "__main__":
