@@ -18,8 +18,8 @@ a waypoint); a split z means it cannot tell whether to go down or up.
 It also prints P(terminate), the mode's terminate probability, at the steps before the task is done and at those
 after (every milestone but *terminated* met, judged by the simulator before each step), and how often it is above
 0.5, where the argmax mode says terminate: a policy that knows it is done but never says so shows a higher
-P(terminate) after than before, still below 0.5. Its percentiles say whether any threshold would separate the
-two: none does where the 99th percentile before is above the median after.
+P(terminate) after than before, still below 0.5. Its percentiles show how well any threshold could separate the
+two: one at the median after the task is done also fires on every step before it that lies above that median.
 """
 
 from __future__ import annotations

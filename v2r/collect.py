@@ -121,8 +121,8 @@ def _worker(args) -> dict:
     return run_job(*args)
 
 
-def _meta(suite: str, episodes: int, embodiment: str, seed: int, image_size: int, perturb: float,
-          stop_when_done: bool, root: Path) -> dict:
+def _meta(args: dict, episodes: int, root: Path) -> dict:
+    """The index's metadata: the collection's arguments (``args``, as checked on resume) and what is on disk."""
     failed: dict[str, dict[str, int]] = {}
     skipped = 0
     fdir = root / "failed"
@@ -135,8 +135,7 @@ def _meta(suite: str, episodes: int, embodiment: str, seed: int, image_size: int
             failed.setdefault(r["task"], {}).setdefault(r["embodiment"], 0)
             failed[r["task"]][r["embodiment"]] += 1
     return {
-        "suite": suite, "seed": seed, "embodiment": embodiment, "episodes_requested": episodes,
-        "image_size": image_size, "perturb": perturb, "stop_when_done": stop_when_done, "control_hz": CONTROL_HZ, "fps": CONTROL_HZ,
+        **args, "episodes_requested": episodes, "control_hz": CONTROL_HZ, "fps": CONTROL_HZ,
         "action_space": ActionSpace().to_dict(), "proprio": list(PROPRIO_NAMES),
         "failed": failed, "skipped_colocated": skipped,
     }
@@ -150,9 +149,8 @@ def _check_same_run(root: Path, args: dict) -> None:
         old = json.loads(index.read_text())
     except json.JSONDecodeError:
         return  # rebuilt from the episodes on disk below
-    old.setdefault("perturb", 0.0)  # datasets collected before these options existed
-    old.setdefault("stop_when_done", False)
-    for k in ("suite", "seed", "embodiment", "image_size", "perturb", "stop_when_done"):
+    old = {"perturb": 0.0, "stop_when_done": False, **old}  # datasets collected before these options existed
+    for k in args:
         if k in old and old[k] != args[k]:
             raise UserError(f"{root}: holds a dataset collected with {k}={old[k]!r}, not {args[k]!r}; "
                             f"use another --out or the same arguments to resume it")
@@ -178,7 +176,7 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
     args = {"suite": suite, "seed": seed, "embodiment": embodiment, "image_size": image_size, "perturb": perturb,
             "stop_when_done": stop_when_done}
     _check_same_run(root, args)
-    write_index(root, _meta(suite, episodes, embodiment, seed, image_size, perturb, stop_when_done, root))
+    write_index(root, _meta(args, episodes, root))
 
     def done_already(job: Job) -> bool:
         return episode_exists(root, job.id) or _failed_path(root, job.id).is_file()
@@ -218,7 +216,7 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
             pool.terminate()
             pool.join()
         # rebuilt from disk: whatever finished is in, whatever did not is not
-        write_index(root, _meta(suite, episodes, embodiment, seed, image_size, perturb, stop_when_done, root))
+        write_index(root, _meta(args, episodes, root))
     return summarize(root, new_records, time.perf_counter() - t0)
 
 

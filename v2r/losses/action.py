@@ -25,7 +25,7 @@ def _weights(per_target: torch.Tensor, mask: torch.Tensor | None) -> torch.Tenso
         return torch.ones_like(per_target, dtype=torch.float32)
     if mask.ndim == per_target.ndim - 1:
         mask = mask.unsqueeze(-1)
-    return mask.expand_as(per_target).to(torch.float32)
+    return mask.expand_as(per_target).float()
 
 
 @torch.no_grad()
