@@ -46,6 +46,7 @@ def test_collect_resume_and_interrupt(tmp_path):
     assert len(ids) == len(set(ids)) == 4
     index = json.loads((out / "index.json").read_text())
     assert index["image_size"] == 32 and index["control_hz"] == 5.0 and index["action_space"]["bins"] == 256
+    assert index["scene_classes"][0] == "background" and "robot gripper" in index["scene_classes"]
     pairs = index["pairs"]["knock water bottle over"]
     assert len(pairs["robot"]) == 2 and len(pairs["hindsight"]) == 1 and len(pairs["colocated"]) == 1
     co = ds.by_id[pairs["colocated"][0][0]]
@@ -53,6 +54,7 @@ def test_collect_resume_and_interrupt(tmp_path):
     for r in ds.records:
         arrays = ds.arrays(r["id"])
         assert arrays["actions"].shape == (r["length"], 11) and arrays["proprio"].shape == (r["length"], 8)
+        assert ds.classes(r["id"]).shape == (r["length"], 32, 32)
         assert int(arrays["actions"][-1, 0]) == 0
         assert ds.video_path(r["id"]).stat().st_size > 0
     # deleting an episode and rerunning rewrites exactly that one

@@ -218,17 +218,23 @@ def test_torchrun_with_two_processes_and_gloo(data, tmp_path):
 def test_init_vit_loads_pretrained_encoder_weights(data, tmp_path):
     from safetensors.torch import load_file, save_file
 
-    from v2r.model.vit import ViT
+    from v2r.model.vit import image_encoder
 
-    m = SMALL.model
     torch.manual_seed(123)
-    vit = ViT(image_size=m.image_size, patch_size=m.patch_size, width=m.width, depth=m.vit_depth, heads=m.vit_heads, mlp_ratio=m.mlp_ratio, stem_layers=m.conv_stem_layers)
+    vit = image_encoder(SMALL.model)
     weights = {k: v.contiguous() for k, v in vit.state_dict().items()}
     save_file(weights, str(tmp_path / "vit.safetensors"))
     result = train(_opts(data, tmp_path / "run", steps=1, lr=1e-9, init_vit=tmp_path / "vit.safetensors"))
     trained = load_file(str(result.checkpoint / "model.safetensors"))
     for k, v in weights.items():
         assert torch.allclose(trained[f"image_encoder.{k}"], v, atol=1e-6), k
+    # the checkpoint says where φ started, and keeps saying so after a resume
+    import hashlib
+
+    digest = hashlib.sha256((tmp_path / "vit.safetensors").read_bytes()).hexdigest()
+    assert json.loads((result.checkpoint / "config.json").read_text())["init_vit"]["sha256"] == digest
+    resumed = train(_opts(data, tmp_path / "run", steps=2, lr=1e-9, resume=True))
+    assert json.loads((resumed.checkpoint / "config.json").read_text())["init_vit"]["sha256"] == digest
     save_file({"pos_embed": torch.zeros(1, 3, 7)}, str(tmp_path / "bad.safetensors"))
     with pytest.raises(UserError, match="does not fit"):
         train(_opts(data, tmp_path / "run2", steps=1, init_vit=tmp_path / "bad.safetensors"))

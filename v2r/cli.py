@@ -212,6 +212,39 @@ def train(
 
 @app.command()
 @user_errors
+def pretrain(
+    data: Path = typer.Option(..., "--data", help="Dataset directory written by `v2r collect` (with per-pixel classes)."),
+    out: Path = typer.Option(..., "--out", help="The .safetensors file to write: the image encoder alone, in timm names."),
+    preset: str = typer.Option("tiny", help="Model preset whose image encoder to pretrain."),
+    image_size: Optional[int] = typer.Option(None, "--image-size", help="Side of the frames in pixels (default: the preset's)."),
+    patch_size: Optional[int] = typer.Option(None, "--patch-size", help="Pixels per ViT patch side (default: the preset's)."),
+    steps: int = typer.Option(2000, help="Optimizer steps."),
+    batch_size: int = typer.Option(256, "--batch-size", help="Frames per step."),
+    lr: float = typer.Option(1e-3, help="Peak learning rate (cosine to 1/50 of it)."),
+    seed: int = typer.Option(0, help="Seed of the weights and batches; also the data split, which must match `v2r train --seed`."),
+    precision: str = typer.Option("bf16", help="bf16 (autocast) or fp32."),
+) -> None:
+    """Pretrain the image encoder on a dataset's frames: what each patch shows, where the gripper is.
+
+    A stand-in for the paper's pretrained ViT, which cannot be downloaded here. The targets come from the
+    simulator (per-pixel scene classes and proprioception, stored by `v2r collect`); only the training split of
+    `v2r train` with the same --seed is used. Load the result with `v2r train --init-vit`.
+
+    [b]Example[/b]
+
+      v2r pretrain --data data/paper9 --out runs/vit-tiny.safetensors
+
+      v2r train --data data/paper9 --out runs/tiny --init-vit runs/vit-tiny.safetensors
+    """
+    from v2r.pretrain import PretrainOptions
+    from v2r.pretrain import pretrain as run_pretraining
+
+    run_pretraining(PretrainOptions(data=data, out=out, preset=preset, image_size=image_size, patch_size=patch_size,
+                                    steps=steps, batch_size=batch_size, lr=lr, seed=seed, precision=precision), console)
+
+
+@app.command()
+@user_errors
 def record(
     input: Optional[Path] = typer.Argument(None, help="A video file: MP4/MOV (H.264, HEVC, MPEG-4), WebM (VP8/VP9), AVI (MJPEG)..."),
     output: Path = typer.Option(..., "--output", "-o", help="The prompt clip to write (.safetensors); a contact sheet .png goes beside it."),

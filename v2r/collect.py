@@ -110,7 +110,7 @@ def run_job(job: Job, root: str, image_size: int, perturb: float = 0.0, stop_whe
     if spec.prompt_task:
         record["prompt_task"], record["object"] = spec.prompt_task, spec.target
     if ep.success:
-        write_episode(root, record, ep.frames, ep.actions, ep.proprio, fps=CONTROL_HZ)
+        write_episode(root, record, ep.frames, ep.actions, ep.proprio, fps=CONTROL_HZ, classes=ep.classes)
     else:
         write_json_atomic(_failed_path(Path(root), job.id), record)
     record["seconds"] = time.perf_counter() - t0
@@ -123,6 +123,8 @@ def _worker(args) -> dict:
 
 def _meta(args: dict, episodes: int, root: Path) -> dict:
     """The index's metadata: the collection's arguments (``args``, as checked on resume) and what is on disk."""
+    from v2r.sim.env import SCENE_CLASSES
+
     failed: dict[str, dict[str, int]] = {}
     skipped = 0
     fdir = root / "failed"
@@ -137,6 +139,7 @@ def _meta(args: dict, episodes: int, root: Path) -> dict:
     return {
         **args, "episodes_requested": episodes, "control_hz": CONTROL_HZ, "fps": CONTROL_HZ,
         "action_space": ActionSpace().to_dict(), "proprio": list(PROPRIO_NAMES),
+        "scene_classes": list(SCENE_CLASSES),
         "failed": failed, "skipped_colocated": skipped,
     }
 

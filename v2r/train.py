@@ -519,6 +519,7 @@ def train(
     if latest is not None and not opts.resume:
         raise UserError(f"{out} already holds a run (last checkpoint {latest.name}); pass --resume to continue it or choose another --out")
     start = 0
+    init_vit = None  # where φ started, for the checkpoint's record
     if opts.resume and latest is not None:
         model, saved, saved_space, extra, trainer_state, opt_tensors = load_training_checkpoint(latest, device)
         asked = opts.config.preset if opts.config is not None else opts.preset
@@ -539,6 +540,7 @@ def train(
             raise UserError(f"{latest}: trained with --seed {trainer_state.get('seed')}, not {opts.seed}")
         optimizer = make_optimizer(model, config.train)
         load_optimizer_state(optimizer, opt_tensors, trainer_state["optimizer"])
+        init_vit = extra.get("init_vit")
         console.print(f"resuming [b]{out}[/] from {latest.name}")
     else:
         config = requested_config(opts)
@@ -550,6 +552,7 @@ def train(
             from v2r.model.vit import load_vit_weights
 
             load_vit_weights(model.image_encoder, opts.init_vit)
+            init_vit = {"path": str(Path(opts.init_vit).resolve()), "sha256": _sha256(opts.init_vit)}
         model.to(device)
         optimizer = make_optimizer(model, config.train)
     t = config.train
@@ -573,6 +576,8 @@ def train(
     # image size and control rate of the data: rollout and eval render and step the simulator as it was collected
     policy_extra = {"data": {"fingerprint": fingerprint, "path": str(Path(opts.data).resolve()),
                              "image_size": dataset.meta.get("image_size"), "control_hz": dataset.meta.get("control_hz")}}
+    if init_vit is not None:
+        policy_extra["init_vit"] = init_vit
     trainer_base = {"seed": opts.seed, "rng": "torch reseeded before each step from (seed, step, rank); data drawn from (seed, step)"}
 
     def checkpoint(step: int) -> Path | None:
@@ -675,6 +680,13 @@ def _warm_cache(cache: FrameCache, ids: list[str], dist_info: Dist, console) -> 
         import torch.distributed as dist
 
         dist.barrier()
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def _progress(console):

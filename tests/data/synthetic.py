@@ -60,3 +60,33 @@ def make_dataset(
             episode(f"cohuman-{slug}-{i}", "human", "colocated", scene, colocated_with=f"corobot-{slug}-{i}")
     write_index(root, {"image_size": image_size, "control_hz": 5, "action_space": space.to_dict()})
     return root
+
+
+def make_segmented_dataset(root: Path, *, episodes: int = 8, length: int = 10, image_size: int = 32, seed: int = 0) -> Path:
+    """Robot episodes whose frames show one red square (class "coke can") moving over grey noise ("counter"),
+    with the per-pixel classes ``v2r collect`` stores and proprio whose x, y are the square's centre: what
+    ``v2r pretrain`` learns from, in a form a few dozen steps can learn."""
+    from v2r.sim.env import SCENE_CLASSES
+
+    rng = np.random.default_rng(seed)
+    space = ActionSpace()
+    side = image_size // 4
+    for e in range(episodes):
+        frames = rng.integers(90, 150, (length, image_size, image_size, 3)).astype(np.uint8)
+        classes = np.full((length, image_size, image_size), SCENE_CLASSES.index("counter"), np.uint8)
+        proprio = np.zeros((length, 8), np.float32)
+        for t in range(length):
+            y, x = rng.integers(0, image_size - side, 2)
+            frames[t, y:y + side, x:x + side] = (220, 30, 30)
+            classes[t, y:y + side, x:x + side] = SCENE_CLASSES.index("coke can")
+            proprio[t, :2] = (x + side / 2) / image_size, (y + side / 2) / image_size
+            proprio[t, 7] = t / length
+        actions = np.zeros((length, 11), np.float32)
+        actions[:, 0] = float(Mode.ARM)
+        actions[-1, 0] = float(Mode.TERMINATE)
+        record = {"id": f"robot-pick-{e}", "task": "pick coke can", "verb": "pick", "instruction": "pick coke can",
+                  "embodiment": "robot", "source": "robot", "seed": e, "scene_seed": e, "success": True, "length": length}
+        write_episode(root, record, frames, actions, proprio, fps=5, classes=classes)
+    write_index(root, {"image_size": image_size, "control_hz": 5, "action_space": space.to_dict(),
+                       "scene_classes": list(SCENE_CLASSES)})
+    return root

@@ -19,3 +19,26 @@ def test_hand_and_robot_frames_differ_where_the_actor_is():
     assert not (differ & ~(arm | person)).any()  # same scene everywhere else
     # the robot's pixels are its white/grey arm; the person's are skin and sleeve colours
     assert not np.array_equal(robot[arm & ~person].mean(0).round(), hand[person & ~arm].mean(0).round())
+
+
+def test_scene_classes_label_the_pixels_of_what_is_there():
+    from v2r.sim.env import SCENE_CLASSES
+
+    task, seed, size = "pick coke can", 4, 64
+    with Env(task, seed, size, embodiment="robot") as r, Env(task, seed, size, embodiment="human") as h:
+        rgb, robot = r.observe_classes()
+        assert np.array_equal(rgb, r.observe())  # the same image as without classes
+        names = {SCENE_CLASSES[i] for i in np.unique(robot)}
+        assert {"counter", "cabinet", "middle drawer", "drawer handle", "robot arm", "coke can"} <= names
+        assert "human hand" not in names
+        _, hand = h.observe_classes()
+        assert "human hand" in {SCENE_CLASSES[i] for i in np.unique(hand)}
+        assert "robot arm" not in {SCENE_CLASSES[i] for i in np.unique(hand)}
+        # lift the can out of view: its pixels go, and what was behind it is labelled instead
+        can = SCENE_CLASSES.index("coke can")
+        was = robot == can
+        import pybullet as p
+
+        p.resetBasePositionAndOrientation(r.world.objects["coke can"], (0, 0, -3), (0, 0, 0, 1), physicsClientId=r.world.client)
+        _, moved = r.observe_classes()
+        assert not (moved == can).any() and (moved[was] != can).all()

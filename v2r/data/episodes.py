@@ -5,6 +5,8 @@ A dataset is a directory a person can browse::
     DIR/index.json                     dataset metadata + one record per episode (+ the pair table)
     DIR/episodes/<id>/video.mp4        the camera video, H.264, one frame per control step
     DIR/episodes/<id>/data.npz         actions (T, 11) float32, proprio (T, P) float32
+    DIR/episodes/<id>/classes.npz      optional: what each pixel shows, (T, H, W) uint8 indices into the index's
+                                       ``scene_classes`` (compressed; ``v2r pretrain`` learns from them)
     DIR/episodes/<id>/episode.json     the episode's record (written last: its presence marks a whole episode)
 
 Frame t is what the camera saw *before* action t was taken; the last action of a robot episode has
@@ -72,14 +74,18 @@ def write_episode(
     actions: np.ndarray,
     proprio: np.ndarray,
     fps: float,
+    classes: np.ndarray | None = None,
 ) -> None:
-    """Write one whole episode atomically. ``frames`` (T, H, W, 3) uint8, ``actions`` (T, 11), ``proprio`` (T, P)."""
+    """Write one whole episode atomically. ``frames`` (T, H, W, 3) uint8, ``actions`` (T, 11), ``proprio`` (T, P),
+    ``classes`` (T, H, W) uint8 or None."""
     missing = [k for k in REQUIRED_FIELDS if k not in record]
     if missing:
         raise DatasetError(f"episode record lacks {', '.join(missing)}")
     t = len(frames)
     if len(actions) != t or len(proprio) != t or record["length"] != t:
         raise DatasetError(f"episode {record['id']}: {t} frames, {len(actions)} actions, {len(proprio)} proprio, length {record['length']}")
+    if classes is not None and classes.shape != frames.shape[:3]:
+        raise DatasetError(f"episode {record['id']}: classes of shape {classes.shape} for frames of {frames.shape}")
     final = episode_dir(root, record["id"])
     tmp = final.with_name(f".tmp-{record['id']}-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -87,6 +93,8 @@ def write_episode(
     try:
         write_video(tmp / "video.mp4", frames, fps=fps)
         np.savez(tmp / "data.npz", actions=np.asarray(actions, np.float32), proprio=np.asarray(proprio, np.float32))
+        if classes is not None:
+            np.savez_compressed(tmp / "classes.npz", classes=np.asarray(classes, np.uint8))
         write_json_atomic(tmp / "episode.json", record)
         shutil.rmtree(final, ignore_errors=True)  # a partial leftover without episode.json
         os.rename(tmp, final)
@@ -155,6 +163,18 @@ class Dataset:
     def arrays(self, episode_id: str) -> dict[str, np.ndarray]:
         with np.load(episode_dir(self.root, episode_id) / "data.npz") as z:
             return {k: z[k] for k in z.files}
+
+    def classes(self, episode_id: str) -> np.ndarray:
+        """(T, H, W) uint8: what each pixel of each frame shows (indices into ``meta["scene_classes"]``)."""
+        path = episode_dir(self.root, episode_id) / "classes.npz"
+        if "scene_classes" not in self.meta or not path.is_file():
+            raise DatasetError(f"{path}: missing; this dataset has no per-pixel classes (collect it again with "
+                               "this version of `v2r collect`)")
+        try:
+            with np.load(path) as z:
+                return z["classes"]
+        except Exception as e:  # zipfile and numpy raise several types for a damaged file
+            raise DatasetError(f"{path}: unreadable ({e})") from None
 
 
 def load_dataset(root: str | os.PathLike) -> Dataset:

@@ -27,7 +27,7 @@ from v2r.losses import action_accuracy, action_ce, expected_bin_error, siglip_lo
 from v2r.model.layers import AttentionPool, CrossAttentionStack, Mlp, images_from_frames
 from v2r.model.perceiver import PerceiverResampler
 from v2r.model.text import FrozenTextEmbedding, TextEncoder
-from v2r.model.vit import ViT
+from v2r.model.vit import image_encoder
 
 # Modules and parameters that only the auxiliary losses use; with --no-aux they receive no gradient.
 AUX_MODULES = ("alignment_pool", "vvcl_pool", "vtcl_pool", "text_encoder")
@@ -53,10 +53,7 @@ class Vid2Robot(nn.Module):
         self.decoding = DEFAULT_DECODING  # how act/predict turn bin logits into an action (v2r.actions.decode_logits)
         self.terminate_bin = int(action_space.to_bins(make_action(Mode.TERMINATE))[0][0])
         d = m.width
-        self.image_encoder = ViT(
-            image_size=m.image_size, patch_size=m.patch_size, width=d, depth=m.vit_depth, heads=m.vit_heads,
-            mlp_ratio=m.mlp_ratio, stem_layers=m.conv_stem_layers, dropout=m.dropout,
-        )
+        self.image_encoder = image_encoder(m)
         self.prompt_resampler = PerceiverResampler(
             width=d, depth=m.resampler_depth, heads=m.resampler_heads, num_latents=m.resampler_latents,
             num_frames=m.prompt_frames, mlp_ratio=m.mlp_ratio,

@@ -83,6 +83,12 @@ class ViT(nn.Module):
         return self.norm(x)[:, 1:]
 
 
+def image_encoder(m) -> ViT:
+    """φ as a ``ModelConfig`` describes it (the policy's, and what ``v2r pretrain`` trains for it)."""
+    return ViT(image_size=m.image_size, patch_size=m.patch_size, width=m.width, depth=m.vit_depth, heads=m.vit_heads,
+               mlp_ratio=m.mlp_ratio, stem_layers=m.conv_stem_layers, dropout=m.dropout)
+
+
 # timm keys of a ViT classifier that the encoder does not use.
 _IGNORED_PREFIXES = ("head.", "fc_norm.", "pre_logits.", "head_drop.")
 

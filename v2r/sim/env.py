@@ -26,6 +26,10 @@ from v2r.sim.transforms import action_rot_to_rotvec, quat_from_rotvec, quat_mul,
 from v2r.sim.world import PHYSICS_HZ, Layout, World
 
 EMBODIMENTS = ("robot", "human")
+# What each pixel of a frame shows, as ``Env.observe_classes`` labels it (``v2r pretrain`` learns to see them).
+SCENE_CLASSES = ("background", "counter", "cabinet", *(f"{d} drawer" for d in cab.DRAWERS), "drawer handle",
+                 "robot arm", "robot gripper", "human hand", *OBJECTS)
+_LINK_BITS = 24
 
 
 def _all_objects_layout(rng: np.random.Generator) -> Layout:
@@ -109,6 +113,34 @@ class Env:
     def observe(self) -> np.ndarray:
         """The current camera image, (H, W, 3) uint8."""
         return self.world.render(self.camera)
+
+    def observe_classes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The camera image and what each of its pixels shows: (H, W) uint8 indices into ``SCENE_CLASSES``."""
+        rgb, raw = self.world.render(self.camera, segmentation=True)
+        body = np.where(raw < 0, -1, raw & ((1 << _LINK_BITS) - 1))
+        link = np.where(raw < 0, -2, (raw >> _LINK_BITS) - 1)
+        out = np.zeros(raw.shape, np.uint8)
+        index = SCENE_CLASSES.index
+        w = self.world
+        out[body == w.counter] = index("counter")
+        for name, uid in w.objects.items():
+            out[body == uid] = index(name)
+        cabinet = body == w.cabinet.body
+        out[cabinet] = index("cabinet")
+        for drawer, j in w.cabinet.links.items():
+            out[cabinet & (link == j)] = index(f"{drawer} drawer")
+            out[cabinet & (link == j + 1)] = index("drawer handle")
+        if self.embodiment == "robot":
+            from v2r.sim.robot import HAND_LINK
+
+            arm = body == self.agent.body
+            out[arm] = index("robot arm")
+            out[arm & (link >= HAND_LINK)] = index("robot gripper")
+        else:
+            for uid in (self.agent.body, self.agent.forearm, self.agent.sleeve):
+                if uid is not None:
+                    out[body == uid] = index("human hand")
+        return rgb, out
 
     def proprio(self) -> np.ndarray:
         """(8,) float32: end-effector (or hand) position, orientation quaternion xyzw, closedness."""

@@ -438,6 +438,7 @@ class Episode:
     frames: np.ndarray  # (T, H, W, 3) uint8; frame t is seen before action t
     actions: np.ndarray  # (T, 11) float32; the last has mode = terminate
     proprio: np.ndarray  # (T, 8) float32
+    classes: np.ndarray  # (T, H, W) uint8: what each pixel shows, indices into ``v2r.sim.env.SCENE_CLASSES``
     result: dict = field(default_factory=dict)  # Env.evaluate() plus what the record needs
 
     @property
@@ -469,9 +470,11 @@ def run_episode(task: str, seed: int, *, scene_seed: int | None = None, embodime
              transfer_object=transfer_object, hand_style=hand_style) as env:
         demo = (RobotExpert if embodiment == "robot" else HumanDemo)(env.spec, env, rng)
         perturbation = Perturbation(perturb if embodiment == "robot" else 0.0, np.random.default_rng([int(seed), 3]))
-        frames, actions, proprio = [], [], []
+        frames, classes, actions, proprio = [], [], [], []
         while True:
-            frames.append(env.observe() if render else np.zeros((1, 1, 3), np.uint8))
+            frame, labels = env.observe_classes() if render else (np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1), np.uint8))
+            frames.append(frame)
+            classes.append(labels)
             proprio.append(env.proprio())
             done = stop_when_done and embodiment == "robot" and env.evaluate()["progress"] >= 3
             a = demo.act(env) if len(actions) < max_steps - 1 and not done else make_action(Mode.TERMINATE)
@@ -481,4 +484,4 @@ def run_episode(task: str, seed: int, *, scene_seed: int | None = None, embodime
                 break
         result = {**env.evaluate(), "perturbed_steps": perturbation.steps}
     return Episode(np.stack(frames), np.stack(actions).astype(np.float32), np.stack(proprio).astype(np.float32),
-                   result)
+                   np.stack(classes), result)

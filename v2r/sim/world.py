@@ -88,19 +88,26 @@ class World:
         self.step_physics(int(seconds * PHYSICS_HZ))
 
     # --- camera ------------------------------------------------------------------------------------------
-    def render(self, camera: Camera | None = None) -> np.ndarray:
-        """RGB (H, W, 3) uint8 from ``camera`` (default: this scene's head camera), TinyRenderer, no shadows."""
+    def render(self, camera: Camera | None = None, *, segmentation: bool = False):
+        """RGB (H, W, 3) uint8 from ``camera`` (default: this scene's head camera), TinyRenderer, no shadows.
+
+        With ``segmentation`` also PyBullet's (H, W) int32 mask: body id + (link index + 1) << 24, −1 for nothing.
+        """
         cam = camera or self.camera
         s = self.image_size
         view = p.computeViewMatrix(cam.eye, cam.target, cam.up, physicsClientId=self.client)
         proj = p.computeProjectionMatrixFOV(cam.fov, 1.0, 0.05, 4.0, physicsClientId=self.client)
         a = self.appearance
         img = p.getCameraImage(
-            s, s, view, proj, renderer=p.ER_TINY_RENDERER, flags=p.ER_NO_SEGMENTATION_MASK, shadow=0,
+            s, s, view, proj, renderer=p.ER_TINY_RENDERER, shadow=0,
+            flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if segmentation else p.ER_NO_SEGMENTATION_MASK,
             lightDirection=a.light_direction, lightColor=a.light_colour, lightAmbientCoeff=a.ambient,
             lightDiffuseCoeff=a.diffuse, lightSpecularCoeff=0.05, physicsClientId=self.client,
-        )[2]
-        return np.asarray(img, dtype=np.uint8).reshape(s, s, 4)[:, :, :3].copy()
+        )
+        rgb = np.asarray(img[2], dtype=np.uint8).reshape(s, s, 4)[:, :, :3].copy()
+        if not segmentation:
+            return rgb
+        return rgb, np.asarray(img[4], dtype=np.int32).reshape(s, s)
 
     def close(self) -> None:
         if self.client is not None and self.client >= 0:
