@@ -17,8 +17,15 @@ from v2r.errors import UserError  # noqa: E402
 def test_ablation_trains_each_variant_and_compares_them(tmp_path):
     data = make_dataset(tmp_path / "data", tasks=("open middle drawer", "pick coke can"), robots_per_task=3, hindsight_per_task=1, colocated_per_task=1)
     config = MICRO.replace(train=dict(batch_size=4, timesteps_per_pair=2, warmup_steps=1, log_every=1, val_every=1000, checkpoint_every=1000))
+    from safetensors.torch import save_file
+
+    from v2r.model.vit import image_encoder
+
+    vit = tmp_path / "vit.safetensors"
+    save_file({k: v.contiguous() for k, v in image_encoder(config.model).state_dict().items()}, str(vit))
     report = run_ablation(data, ["no-aux"], out=tmp_path / "abl", steps=2, trials=1, evaluators=2, config=config,
-                          warmup_steps=3, mixture="robot=1", tasks=["open middle drawer"], max_steps=2, console=Console(quiet=True))
+                          warmup_steps=3, mixture="robot=1", tasks=["open middle drawer"], max_steps=2, init_vit=vit,
+                          console=Console(quiet=True))
     rows = {r["variant"]: r for r in report["variants"]}
     assert set(rows) == {"full", "no-aux"} and rows["no-aux"]["losses_off"] == ["tcc", "vvcl", "vtcl"]
     assert all(len(r["per_evaluator"]) == 2 and 0 <= r["mean"] <= 1 for r in rows.values())
@@ -26,6 +33,7 @@ def test_ablation_trains_each_variant_and_compares_them(tmp_path):
         assert (tmp_path / "abl" / name / "checkpoints" / "last" / "model.safetensors").is_file()
         trained = read_checkpoint_meta(tmp_path / "abl" / name / "checkpoints" / "last")["config"]["train"]
         assert trained["warmup_steps"] == 3 and trained["mixture"] == [["robot", 1.0]]  # every variant gets the options
+        assert read_checkpoint_meta(tmp_path / "abl" / name / "checkpoints" / "last")["init_vit"]["path"] == str(vit.resolve())
     # rerunning resumes: nothing is retrained, the report is rebuilt
     again = run_ablation(data, ["no-aux"], out=tmp_path / "abl", steps=2, trials=1, evaluators=2, config=config,
                          warmup_steps=3, mixture="robot=1", tasks=["open middle drawer"], max_steps=2, console=Console(quiet=True))

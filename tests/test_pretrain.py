@@ -84,3 +84,14 @@ def test_an_interrupted_pretrain_resumes_to_the_same_weights(tmp_path):
         torch.testing.assert_close(cut[k], whole[k], rtol=0, atol=0)
     with pytest.raises(UserError, match="exists"):
         pretrain(PretrainOptions(out=out, **opts))
+
+
+def test_cli_reports_a_dataset_without_classes_in_one_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from v2r.cli import app
+
+    data = make_dataset(tmp_path / "data")
+    result = CliRunner().invoke(app, ["pretrain", "--data", str(data), "--out", str(tmp_path / "vit.safetensors")])
+    assert result.exit_code == 2 and "no per-pixel classes" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "vit.safetensors").exists()
