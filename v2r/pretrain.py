@@ -10,8 +10,8 @@ things the simulator knows about every frame that ``v2r collect`` stored:
 - where the end effector (or the hand) is and how closed: position and closedness from ``proprio``,
   standardised, a mean squared error on an attention-pooled read-out.
 
-A frame costs a small fraction of a policy sample (which encodes 16 frames and runs four more modules), so
-this sees every training frame many times in minutes. Only the policy's training split is used (the same split
+Only φ runs, on single frames: the ``tiny`` encoder pretrains at ~420 frames/s on 2 cores, so it sees each of
+``data/paper9``'s 36k training frames about 8 times in 12 minutes. Only the policy's training split is used (the same split
 as ``v2r train`` with the same ``--seed``), so the policy's validation episodes stay unseen. The result is a
 safetensors file of φ alone in timm names, which ``v2r train --init-vit`` loads like any pretrained ViT; the
 two heads are dropped.
