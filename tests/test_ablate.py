@@ -25,18 +25,21 @@ def test_ablation_trains_each_variant_and_compares_them(tmp_path):
     save_file({k: v.contiguous() for k, v in image_encoder(config.model).state_dict().items()}, str(vit))
     report = run_ablation(data, ["no-aux"], out=tmp_path / "abl", steps=2, trials=1, evaluators=2, config=config,
                           warmup_steps=3, mixture="robot=1", tasks=["open middle drawer"], max_steps=2, init_vit=vit,
-                          console=Console(quiet=True))
+                          state_frames=2, console=Console(quiet=True))
     rows = {r["variant"]: r for r in report["variants"]}
+    assert report["protocol"]["state_frames"] == 2
     assert set(rows) == {"full", "no-aux"} and rows["no-aux"]["losses_off"] == ["tcc", "vvcl", "vtcl"]
     assert all(len(r["per_evaluator"]) == 2 and 0 <= r["mean"] <= 1 for r in rows.values())
     for name in ("full", "no-aux"):
         assert (tmp_path / "abl" / name / "checkpoints" / "last" / "model.safetensors").is_file()
-        trained = read_checkpoint_meta(tmp_path / "abl" / name / "checkpoints" / "last")["config"]["train"]
-        assert trained["warmup_steps"] == 3 and trained["mixture"] == [["robot", 1.0]]  # every variant gets the options
-        assert read_checkpoint_meta(tmp_path / "abl" / name / "checkpoints" / "last")["init_vit"]["path"] == str(vit.resolve())
+        meta = read_checkpoint_meta(tmp_path / "abl" / name / "checkpoints" / "last")
+        trained = meta["config"]["train"]  # every variant gets the options
+        assert trained["warmup_steps"] == 3 and trained["mixture"] == [["robot", 1.0]]
+        assert meta["config"]["model"]["state_frames"] == 2 and meta["init_vit"]["path"] == str(vit.resolve())
     # rerunning resumes: nothing is retrained, the report is rebuilt
     again = run_ablation(data, ["no-aux"], out=tmp_path / "abl", steps=2, trials=1, evaluators=2, config=config,
-                         warmup_steps=3, mixture="robot=1", tasks=["open middle drawer"], max_steps=2, console=Console(quiet=True))
+                         warmup_steps=3, mixture="robot=1", tasks=["open middle drawer"], max_steps=2, state_frames=2,
+                         console=Console(quiet=True))
     assert [r["per_evaluator"] for r in again["variants"]] == [r["per_evaluator"] for r in report["variants"]]
     console = Console(record=True, width=160)
     print_ablation(report, console)

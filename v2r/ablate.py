@@ -29,13 +29,13 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 def run_ablation(
     data: Path, variants: list[str], *, out: Path, steps: int | None, trials: int, evaluators: int = 3,
     preset: str = "tiny", batch_size: int | None = None, warmup_steps: int | None = None, mixture: str | None = None,
-    seed: int = 0, prompts: tuple[str, ...] = ("human",), init_vit: Path | None = None,
+    seed: int = 0, prompts: tuple[str, ...] = ("human",), init_vit: Path | None = None, state_frames: int | None = None,
     workers: int = 1, max_steps: int = 120, decoding: str | None = None, tasks: list[str] | None = None, config=None, console=None, progress=None,
 ) -> dict:
     """Train ``full`` and each variant (resuming any that exist under ``out``), evaluate all of them on the same
     scenes and prompts → {"protocol", "variants": [{variant, mean, std, per_evaluator, ...}], "checkpoints", "tables"}.
     ``config`` replaces the preset with a whole config (tests); ``tasks`` limits the paper9 tasks; ``init_vit``
-    starts every variant's image encoder from the same pretrained weights."""
+    starts every variant's image encoder from the same pretrained weights; ``state_frames`` sets every variant's k."""
     from v2r.actions import resolve_decoding
     from v2r.eval import run_evaluation
     from v2r.train import TrainOptions, train
@@ -51,7 +51,7 @@ def run_ablation(
         run = out / name
         opts = TrainOptions(data=Path(data), out=run, preset=preset, config=config, steps=steps, batch_size=batch_size, seed=seed,
                             mixture=mixture, extra_train={} if warmup_steps is None else {"warmup_steps": warmup_steps},
-                            disable_losses=VARIANTS[name], init_vit=init_vit, resume=True)
+                            disable_losses=VARIANTS[name], init_vit=init_vit, state_frames=state_frames, resume=True)
         if console is not None:
             console.rule(f"training {name} (losses off: {', '.join(VARIANTS[name]) or 'none'})")
         result = train(opts, console)
@@ -77,7 +77,7 @@ def run_ablation(
     return {
         "protocol": {"data": str(data), "preset": config.preset if config else preset, "steps": steps, "batch_size": batch_size,
                      "warmup_steps": warmup_steps, "mixture": mixture, "seed": seed, "evaluators": evaluators,
-                     "init_vit": None if init_vit is None else str(init_vit),
+                     "init_vit": None if init_vit is None else str(init_vit), "state_frames": state_frames,
                      "trials": trials, "prompts": list(prompts), "suite": "paper9", "tasks": tasks or "all 9",
                      "decoding": resolve_decoding(decoding)},
         "variants": rows,

@@ -425,6 +425,7 @@ def ablate(
     workers: int = typer.Option(1, help="Parallel evaluation processes."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
     init_vit: Optional[Path] = typer.Option(None, "--init-vit", help="Start every variant's image encoder from these weights (e.g. `v2r pretrain`'s)."),
+    state_frames: Optional[int] = typer.Option(None, "--state-frames", help="Robot frames every variant sees at each step, k (default: the preset's)."),
 ) -> None:
     """The auxiliary-loss ablation (paper Fig. 8): train variants, evaluate, compare.
 
@@ -446,7 +447,7 @@ def ablate(
 
         raise UserError("name at least one variant to compare with the full model: --no-aux, --no-tcc, --no-vvcl, --no-vtcl")
     report = run_ablation(data, variants, out=out, steps=steps, trials=trials, evaluators=evaluators, preset=preset, batch_size=batch_size,
-                          warmup_steps=warmup_steps, mixture=mixture, seed=seed, init_vit=init_vit,
+                          warmup_steps=warmup_steps, mixture=mixture, seed=seed, init_vit=init_vit, state_frames=state_frames,
                           prompts=tuple(s.strip() for s in prompts.split(",") if s.strip()), workers=workers, decoding=decoding, console=console)
     print_ablation(report, console)
     write_report(report, out / "ablation.json")
