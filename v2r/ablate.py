@@ -112,5 +112,5 @@ def ablation_chart(report: dict, path: str | Path) -> None:
     ax.bar([r["variant"] for r in rows], [100 * r["mean"] for r in rows], yerr=[100 * r["std"] for r in rows], capsize=4, color="#4c72b0")
     ax.set_ylabel("paper9 success %")
     ax.set_ylim(0, 100)
-    ax.set_title("v2r ablate: auxiliary losses (mean ± std over evaluators)")
+    ax.set_title("v2r ablate: auxiliary losses\n(mean ± std over evaluators)", fontsize=10)  # two lines: fits two bars
     save_figure(fig, path)
