@@ -217,7 +217,7 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
     from rich.console import Console
     from safetensors.torch import save_file
 
-    from v2r.train import _progress, autocast_context, learning_rate, make_optimizer
+    from v2r.train import autocast_context, learning_rate, make_optimizer, step_progress
 
     console = console or Console()
     out = Path(opts.out)
@@ -240,7 +240,7 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
     object_from = names.index("human hand") + 1
     train_records, val_records = split_episodes(dataset.records, val_fraction=config.train.val_fraction, seed=opts.seed)
     cache = FrameCache(dataset, m.image_size)
-    with _progress(console) as bar:
+    with step_progress(console) as bar:
         task = bar.add_task("frames", total=len(train_records) + len(val_records), info="reading frames and classes")
         train_data = _gather(dataset, train_records, cache, grid, len(names), lambda: bar.advance(task))
         val_data = _gather(dataset, val_records, cache, grid, len(names), lambda: bar.advance(task))
@@ -259,7 +259,7 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
         start, history = _load_state(state, model, optimizer, opts)
         console.print(f"resuming from step {start} ({state})")
     t0 = time.perf_counter()
-    with _progress(console) as bar:
+    with step_progress(console) as bar:
         task = bar.add_task("step", total=opts.steps, completed=start, info="")
         for step in range(start, opts.steps):
             rng = np.random.default_rng([opts.seed, 17, step])  # per step, so a resumed run draws what it would have

@@ -607,7 +607,7 @@ def train(
     status = "finished"
     step = start
     window_start, window_data, window_steps = time.perf_counter(), 0.0, 0
-    progress = _progress(console)
+    progress = step_progress(console)
     try:
         with _StopSignal() as stop, progress, ExitStack() as stack:
             task = progress.add_task("train", total=t.steps, completed=start, info="")
@@ -689,7 +689,9 @@ def _sha256(path: Path) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def _progress(console):
+def step_progress(console):
+    """The progress bar of an optimisation loop (``v2r train``, ``v2r pretrain``): steps done of all, ETA and an
+    ``info`` field for the latest losses. Drawn only on a terminal: a log file gets the printed step lines instead."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     return Progress(
