@@ -80,26 +80,59 @@ def test_rollout_bad_inputs(tmp_path):
         assert result.exit_code == 2 and message in result.output, result.output
 
 
+class ScriptedPolicy:
+    """A policy whose action at step t (from 1) is ``script(t)``, whatever it sees."""
+
+    config = MICRO
+
+    def __init__(self, script):
+        self.script = script
+
+    def start_episode(self, prompt):
+        self.t = 0
+
+    def act(self, episode, frame):
+        self.t += 1
+        return {"actions": torch.from_numpy(self.script(self.t)[None])}
+
+
 def test_rollout_counts_the_steps_the_arm_stands_still():
     from v2r.actions import make_action
     from v2r.rollout import STILL_M, run_rollout
     from v2r.sim.env import Env
 
-    class Scripted:
+    def script(t):
         """Moves 1 cm, then creeps by less than STILL_M, alternating; terminates at step 6."""
-
-        config = MICRO
-
-        def start_episode(self, prompt):
-            self.t = 0
-
-        def act(self, episode, frame):
-            self.t += 1
-            step = 0.01 if self.t % 2 else 0.5 * STILL_M
-            mode = Mode.TERMINATE if self.t == 6 else Mode.ARM
-            return {"actions": torch.from_numpy(make_action(mode, (step, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)[None])}
+        step = 0.01 if t % 2 else 0.5 * STILL_M
+        return make_action(Mode.TERMINATE if t == 6 else Mode.ARM, (step, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
 
     size = MICRO.model.image_size
     with Env(TASK, 0, size) as env:
-        result = run_rollout(Scripted(), env, [np.zeros((2, size, size, 3), np.uint8)], max_steps=20, keep_frames=False)
+        result = run_rollout(ScriptedPolicy(script), env, [np.zeros((2, size, size, 3), np.uint8)], max_steps=20, keep_frames=False)
     assert result.steps == 6 and result.terminated and result.still_steps == 2  # steps 2 and 4; 6 terminates
+
+
+def test_terminate_after_holds_still_until_the_policy_says_it_again():
+    from v2r.actions import make_action
+    from v2r.errors import UserError
+    from v2r.rollout import run_rollout
+    from v2r.sim.env import Env
+
+    def script(t):
+        """Closes the gripper at step 2, says terminate alone at step 3, then again at steps 6 and 7."""
+        return make_action(Mode.TERMINATE if t in (3, 6, 7) else Mode.ARM, (0.01, 0.0, 0.0), (0.0, 0.0, 0.0), float(t >= 2))
+
+    size = MICRO.model.image_size
+    prompt = [np.zeros((2, size, size, 3), np.uint8)]
+    for terminate_after, steps in ((1, 3), (2, 7)):
+        with Env(TASK, 0, size) as env:
+            executed = []
+            step = env.step
+            env.step = lambda a: (executed.append(np.array(a)), step(a))
+            result = run_rollout(ScriptedPolicy(script), env, prompt, max_steps=20, keep_frames=False, terminate_after=terminate_after)
+        assert result.steps == steps and result.terminated and env.terminated
+        assert [int(a[0]) for a in executed] == [Mode.ARM] * (steps - 1) + [Mode.TERMINATE]
+    hold = executed[2]  # step 3's lone terminate: the arm stands still and the gripper stays closed
+    assert np.allclose(hold[1:7], 0.0) and hold[7] == 1.0 and result.still_steps == 2  # steps 3 and 6
+    with Env(TASK, 0, size) as env, pytest.raises(UserError, match="--terminate-after must be ≥ 1"):
+        run_rollout(ScriptedPolicy(script), env, prompt, terminate_after=0)

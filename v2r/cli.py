@@ -49,6 +49,7 @@ def user_errors(fn):
 
 
 DECODING_HELP = "Vid2Robot's bins → action: expectation (the default: mean of each motion dimension's bins) or argmax (the paper's)."
+TERMINATE_AFTER_HELP = "A terminate counts once the policy says it at this many consecutive steps; before that the arm holds still for a step (1: the paper's loop)."
 
 
 @app.command()
@@ -305,6 +306,7 @@ def rollout(
     out: Path = typer.Option(Path("out/rollout"), help="Directory for rollout.mp4 and result.json."),
     precision: str = typer.Option("auto", help="auto (measured best per model width), fp32 or bf16."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
+    terminate_after: int = typer.Option(1, "--terminate-after", help=TERMINATE_AFTER_HELP),
 ) -> None:
     """Run a checkpoint in PyBullet, prompted by a video, until the policy terminates.
 
@@ -333,8 +335,9 @@ def rollout(
     data = meta.get("data", {})
     render_size, control_hz = int(data.get("image_size", 128)), float(data.get("control_hz", 5.0))
     with Env(task, scene_seed, render_size, control_hz=control_hz) as env, console.status(f"rolling out {path.name} on {task or 'all objects'}"):
-        result = run_rollout(model, env, prompts, max_steps=max_steps)
-    summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision, "decoding": getattr(model, "decoding", None)})
+        result = run_rollout(model, env, prompts, max_steps=max_steps, terminate_after=terminate_after)
+    summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision,
+                                                                         "decoding": getattr(model, "decoding", None), "terminate_after": terminate_after})
     verdict = ""
     if "success" in summary:
         reached = [k for k, v in summary["milestones"].items() if v]
@@ -358,6 +361,7 @@ def eval_command(
     max_steps: int = typer.Option(120, help="Control steps per rollout."),
     precision: str = typer.Option("auto", help="auto, fp32 or bf16."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
+    terminate_after: int = typer.Option(1, "--terminate-after", help=TERMINATE_AFTER_HELP),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Where the report goes (default: OUT/eval_<suite>.json)."),
     out: Path = typer.Option(Path("out/eval"), help="Directory for the report, the bar chart and a few rollout videos per task."),
     videos: bool = typer.Option(True, help="Save the first two rollouts of every task and prompt source as MP4s."),
@@ -395,7 +399,7 @@ def eval_command(
             bar.update(job, advance=1, rate=f"success so far {done['ok']}/{done['all']}")
 
         report = run_evaluation(checkpoints, suite=suite, sources=sources, trials=trials, seed=seed, tasks=task, workers=workers,
-                                max_steps=max_steps, precision=precision, decoding=decoding, video_dir=str(out / "videos") if videos else None, progress=advance)
+                                max_steps=max_steps, precision=precision, decoding=decoding, terminate_after=terminate_after, video_dir=str(out / "videos") if videos else None, progress=advance)
     print_tables(report, console)
     json_path = json_out or out / f"eval_{suite}.json"
     write_report(report, json_path)

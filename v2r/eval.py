@@ -111,7 +111,7 @@ def _run_trial(args: tuple) -> list[dict]:
     from v2r.rollout import run_rollout, write_rollout
     from v2r.sim.env import Env
 
-    trial, render_size, control_hz, max_steps, video_dir = args
+    trial, render_size, control_hz, max_steps, terminate_after, video_dir = args
     video = make_prompt_video(trial, render_size)
     records = []
     for path, (model, config, _, meta) in _MODELS.items():
@@ -119,7 +119,7 @@ def _run_trial(args: tuple) -> list[dict]:
         prompt = prompt_from_frames(video, n=m.prompt_frames, size=m.image_size)
         with Env(trial.task, trial.scene_seed, render_size, control_hz=control_hz) as env:
             keep = video_dir is not None and trial.index < VIDEOS_PER_CELL
-            result = run_rollout(model, env, [prompt], max_steps=max_steps, keep_frames=keep)
+            result = run_rollout(model, env, [prompt], max_steps=max_steps, keep_frames=keep, terminate_after=terminate_after)
         ev = result.evaluation
         record = {
             "checkpoint": path, **asdict(trial), "success": bool(ev["success"]), "progress": int(ev["progress"]),
@@ -147,13 +147,16 @@ def model_label(path: str, meta: dict, policy: str) -> str:
 
 def run_evaluation(
     checkpoints: list[str], *, suite: str, sources: list[str], trials: int, seed: int, tasks: list[str] | None = None, workers: int = 1,
-    max_steps: int = 120, precision: str = "auto", decoding: str | None = None, video_dir: str | None = None, progress=None,
+    max_steps: int = 120, precision: str = "auto", decoding: str | None = None, terminate_after: int = 1, video_dir: str | None = None,
+    progress=None,
 ) -> dict:
     """Roll every checkpoint out on every trial → {"protocol", "models", "tables", "records"}. A policy that
     never terminates (BC-Z) runs the full ``max_steps``, as the paper ran it."""
     from v2r.checkpoint import read_checkpoint_meta
 
     decoding = resolve_decoding(decoding)
+    if terminate_after < 1:
+        raise UserError(f"--terminate-after must be ≥ 1, got {terminate_after}")
     metas = [read_checkpoint_meta(c) for c in checkpoints]  # fail early, with a clear message, on a bad path
     render = {int(m.get("data", {}).get("image_size", 128)) for m in metas}
     hz = {float(m.get("data", {}).get("control_hz", 5.0)) for m in metas}
@@ -161,7 +164,7 @@ def run_evaluation(
         raise UserError(f"the checkpoints were trained on data of different image sizes / control rates ({sorted(render)}, {sorted(hz)}): evaluate them separately")
     render_size, control_hz = render.pop(), hz.pop()
     plan = plan_trials(suite, sources, trials, seed, tasks)
-    jobs = [(t, render_size, control_hz, max_steps, video_dir) for t in plan]
+    jobs = [(t, render_size, control_hz, max_steps, terminate_after, video_dir) for t in plan]
     records: list[dict] = []
     workers = max(1, min(workers, len(jobs)))
     threads = max(1, (os.cpu_count() or 1) // workers)
@@ -187,7 +190,8 @@ def run_evaluation(
     records.sort(key=lambda r: (checkpoints.index(r["checkpoint"]), r["task"], r["source"], r["index"]))
     return {
         "protocol": {"suite": suite, "tasks": sorted({t.task for t in plan}), "sources": sources if suite != "no-prompt" else ["blank"], "trials": trials, "seed": seed,
-                     "max_steps": max_steps, "image_size": render_size, "control_hz": control_hz, "decoding": decoding},
+                     "max_steps": max_steps, "image_size": render_size, "control_hz": control_hz, "decoding": decoding,
+                     "terminate_after": terminate_after},
         "models": [labels[c] for c in checkpoints],
         "tables": summarize(records, suite),
         "records": records,

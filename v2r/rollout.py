@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from v2r.actions import Mode
+from v2r.actions import Mode, make_action
 from v2r.data.prompt import square_resize
 
 DEFAULT_MAX_STEPS = 120  # 24 s at 5 Hz: every scripted expert finishes well within it
@@ -123,12 +123,23 @@ def run_rollout(
     *,
     max_steps: int = DEFAULT_MAX_STEPS,
     keep_frames: bool = True,
+    terminate_after: int = 1,
 ) -> RolloutResult:
     """Run ``model`` (see ``prepare_for_inference``) in ``env`` (a ``v2r.sim.env.Env``) prompted by ``prompts``
-    (each (Np, S, S, 3) uint8 at the model's size) for at most ``max_steps`` control steps in all."""
+    (each (Np, S, S, 3) uint8 at the model's size) for at most ``max_steps`` control steps in all.
+
+    A terminate counts once the policy has said it at ``terminate_after`` consecutive steps (1: at once, the
+    paper's loop). Until then the arm holds still for a step, keeping its gripper as it was, and the policy
+    looks again, as at the hold steps it was trained on (``TrainConfig.final_hold_steps``)."""
+    from v2r.errors import UserError
+
+    if terminate_after < 1:
+        raise UserError(f"--terminate-after must be ≥ 1, got {terminate_after}")
     size = model.config.model.image_size
     result = RolloutResult()
     which = 0
+    said_terminate = 0  # consecutive steps at which the policy said terminate
+    closedness = 0.0  # the gripper command in force (every scene starts with the gripper open)
     policy_time = 0.0
     start = time.perf_counter()
     with torch.no_grad():
@@ -145,6 +156,14 @@ def run_rollout(
             result.modes.append(mode)
             result.prompt_of_step.append(which)
             result.steps += 1
+            said_terminate = said_terminate + 1 if mode == Mode.TERMINATE else 0
+            if 0 < said_terminate < terminate_after:
+                action = make_action(Mode.ARM, closedness=closedness)
+                mode = Mode.ARM
+            if mode == Mode.TERMINATE:
+                said_terminate = 0
+            else:
+                closedness = float(action[7])
             if mode == Mode.TERMINATE and which + 1 < len(prompts):
                 which += 1
                 result.prompt_switches.append(result.steps)
