@@ -68,6 +68,10 @@ def test_collect_resume_and_interrupt(tmp_path):
         collect(out, **{**ARGS, "perturb": 0.05})
     with pytest.raises(UserError, match="stop_when_done=False"):
         collect(out, **{**ARGS, "stop_when_done": True})
+    with pytest.raises(UserError, match="retry=0.0"):
+        collect(out, **{**ARGS, "retry": 0.3})
+    with pytest.raises(UserError, match=r"--retry must be in \[0, 1\]"):
+        collect(tmp_path / "other", **{**ARGS, "retry": 1.5})
 
 
 def test_cli_reports_bad_suite_in_one_line(tmp_path):

@@ -89,6 +89,7 @@ def collect(
     image_size: int = typer.Option(128, "--image-size", help="Camera image side in pixels."),
     perturb: float = typer.Option(0.0, help="Per-step chance that the robot expert's execution is perturbed (a pause or a nudge; DART) while its own action is recorded."),
     stop_when_done: bool = typer.Option(False, "--stop-when-done", help="The robot expert terminates as soon as terminating succeeds (the task is done), before its retreat."),
+    retry: float = typer.Option(0.0, help="Chance that a robot episode of an object task starts with a missed grasp (closes above the object, lifts empty, opens) and then tries again."),
     preview: bool = typer.Option(False, "--preview", help="Also write preview.png: a contact sheet per task."),
 ) -> None:
     """Run the scripted robot expert and the simulated human hand in PyBullet → a paired dataset.
@@ -120,7 +121,7 @@ def collect(
         try:
             summary = run_collect(out, suite=suite, episodes=episodes, embodiment=embodiment, seed=seed,
                                   workers=workers, image_size=image_size, perturb=perturb,
-                                  stop_when_done=stop_when_done, progress=on_episode)
+                                  stop_when_done=stop_when_done, retry=retry, progress=on_episode)
         except KeyboardInterrupt:
             bar.stop()
             err_console.print(f"[yellow]interrupted[/]: {out} is a valid partial dataset; rerun the same command to finish it")

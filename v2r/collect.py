@@ -89,7 +89,7 @@ def _failed_path(root: Path, job_id: str) -> Path:
     return root / "failed" / f"{job_id}.json"
 
 
-def run_job(job: Job, root: str, image_size: int, perturb: float = 0.0, stop_when_done: bool = False) -> dict:
+def run_job(job: Job, root: str, image_size: int, perturb: float = 0.0, stop_when_done: bool = False, retry: float = 0.0) -> dict:
     """Run one episode and write it (or its failure record). Returns the record. Runs in a worker."""
     from v2r.sim.experts import run_episode
     from v2r.sim.tasks import get_task
@@ -98,12 +98,13 @@ def run_job(job: Job, root: str, image_size: int, perturb: float = 0.0, stop_whe
     spec = get_task(job.task)
     ep = run_episode(job.task, job.seed, scene_seed=job.scene_seed, embodiment=job.embodiment,
                      camera="hindsight" if job.source == "hindsight" else "head", image_size=image_size, perturb=perturb,
-                     stop_when_done=stop_when_done)
+                     stop_when_done=stop_when_done, retry=retry)
     record = {
         "id": job.id, "index": job.index, "task": job.task, "verb": spec.verb, "instruction": spec.instruction,
         "embodiment": job.embodiment, "source": job.source, "seed": job.seed, "scene_seed": job.scene_seed,
         "success": ep.success, "milestones": ep.result["milestones"], "length": int(len(ep.actions)),
         "camera": "hindsight" if job.source == "hindsight" else "head", "perturbed_steps": ep.result["perturbed_steps"],
+        "retried": ep.result["retried"],
     }
     if job.colocated_with:
         record["colocated_with"] = job.colocated_with
@@ -152,7 +153,7 @@ def _check_same_run(root: Path, args: dict) -> None:
         old = json.loads(index.read_text())
     except json.JSONDecodeError:
         return  # rebuilt from the episodes on disk below
-    old = {"perturb": 0.0, "stop_when_done": False, **old}  # datasets collected before these options existed
+    old = {"perturb": 0.0, "stop_when_done": False, "retry": 0.0, **old}  # datasets collected before these options existed
     for k in args:
         if k in old and old[k] != args[k]:
             raise UserError(f"{root}: holds a dataset collected with {k}={old[k]!r}, not {args[k]!r}; "
@@ -161,7 +162,7 @@ def _check_same_run(root: Path, args: dict) -> None:
 
 def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, embodiment: str = "both",
             seed: int = 0, workers: int = 1, image_size: int = 128, perturb: float = 0.0,
-            stop_when_done: bool = False, progress: Callable[[dict, int, int], None] | None = None) -> dict:
+            stop_when_done: bool = False, retry: float = 0.0, progress: Callable[[dict, int, int], None] | None = None) -> dict:
     """Collect (or resume) a dataset into ``out``. ``progress(record, done, total)`` is called per episode.
 
     Returns a summary: per (task, embodiment) counts of written / failed episodes, frames, seconds."""
@@ -172,12 +173,14 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
         raise UserError(f"--workers must be ≥ 1, got {workers}")
     if not 0.0 <= perturb < 1.0:
         raise UserError(f"--perturb must be in [0, 1), got {perturb}")
+    if not 0.0 <= retry <= 1.0:
+        raise UserError(f"--retry must be in [0, 1], got {retry}")
     jobs = plan_jobs(suite, episodes, embodiment, seed)
     if root.exists() and not root.is_dir():
         raise UserError(f"{root}: exists and is not a directory")
     root.mkdir(parents=True, exist_ok=True)
     args = {"suite": suite, "seed": seed, "embodiment": embodiment, "image_size": image_size, "perturb": perturb,
-            "stop_when_done": stop_when_done}
+            "stop_when_done": stop_when_done, "retry": retry}
     _check_same_run(root, args)
     write_index(root, _meta(args, episodes, root))
 
@@ -210,7 +213,7 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
                         write_json_atomic(_failed_path(root, j.id), {**asdict(j), "skipped": True, "success": False})
                         handle({**asdict(j), "skipped": True, "success": False, "length": 0, "seconds": 0.0})
                 phase = runnable
-            work = [(j, str(root), image_size, perturb, stop_when_done) for j in phase]
+            work = [(j, str(root), image_size, perturb, stop_when_done, retry) for j in phase]
             results = pool.imap_unordered(_worker, work) if pool else map(_worker, work)
             for rec in results:
                 handle(rec)

@@ -49,6 +49,41 @@ def test_expert_that_stops_when_done_terminates_at_the_first_successful_step(tas
     assert len(human.actions) == len(run_episode(task, 5, embodiment="human", render=False).actions)
 
 
+def _closings(ep) -> int:
+    """How many times the recorded gripper command goes from open to closed."""
+    c = ep.actions[:-1, 7]
+    return int(np.sum((c[1:] > 0.5) & (c[:-1] <= 0.5)))
+
+
+def test_missed_grasp_lifts_an_empty_gripper_then_grasps():
+    from v2r.sim.env import Env
+    from v2r.sim.experts import with_missed_grasp, plan, top_height
+    from v2r.sim.tasks import get_task
+
+    task = "pick green rice chip bag"
+    plain = run_episode(task, 2, render=False)
+    retried = run_episode(task, 2, render=False, retry=1.0)
+    assert not plain.result["retried"] and _closings(plain) == 1
+    assert retried.success and retried.result["retried"] and _closings(retried) == 2
+    assert len(retried.actions) > len(plain.actions)
+    assert ActionSpace().to_bins(retried.actions)[1] == 0
+    # the first closing is above the object: nothing is held when the empty gripper lifts
+    spec = get_task(task)
+    with Env(task, 2, 32) as env:
+        rng = np.random.default_rng(0)
+        waypoints = plan(spec, env, rng)
+        missed = with_missed_grasp(waypoints, spec, env, rng)
+        top = top_height(spec.target, *env.world.pose(spec.target))
+    first_close = next(wp for wp in missed if wp.closedness == 1.0)
+    assert first_close.pos[2] >= top + 0.02 and len(missed) == len(waypoints) + 4
+    assert [wp.closedness for wp in missed[-len(waypoints) + 1:]] == [wp.closedness for wp in waypoints[1:]]
+    # drawer tasks have no grasp to miss; human demonstrations are never retried
+    drawer = run_episode("open middle drawer", 2, render=False, retry=1.0)
+    np.testing.assert_array_equal(drawer.actions, run_episode("open middle drawer", 2, render=False).actions)
+    assert not drawer.result["retried"]
+    assert not run_episode(task, 2, embodiment="human", render=False, retry=1.0).result["retried"]
+
+
 def _paused_moves(ep) -> int:
     """Steps whose recorded action moves the arm ≥ 1 cm while the arm itself moved < 2 mm."""
     moved = np.linalg.norm(np.diff(ep.proprio[:, :3], axis=0), axis=1)

@@ -376,6 +376,26 @@ class HumanDemo:
         return make_action(Mode.ARM, tuple(p1 - pos), tuple(rotvec_to_action_rot(rv)), c)
 
 
+def with_missed_grasp(waypoints: list[Waypoint], spec: TaskSpec, env: Env, rng: np.random.Generator) -> list[Waypoint]:
+    """The plan with a missed grasp first: the gripper closes 2–4 cm above the object, lifts empty, opens and
+    goes on with the plan's own approach and grasp.
+
+    Why: in the unmodified demonstrations the end of the expert's motion is always the end of the task, and the
+    policy learned to terminate on that clock, whether or not the object came along (README, *What limits it*).
+    Here an empty gripper lifted over the object is followed by another try, not by *terminate*. Only tasks that
+    grasp an object have one; the drawer tasks' plans are returned unchanged."""
+    if spec.verb in ("open", "close"):
+        return waypoints
+    k = next(i for i, wp in enumerate(waypoints) if wp.closedness == CLOSED)  # the grasp; before it: via, above, grasp (open)
+    grasp = waypoints[k]
+    pos, quat = env.world.pose(spec.target)
+    miss = np.array([grasp.pos[0], grasp.pos[1], max(grasp.pos[2], top_height(spec.target, pos, quat)) + rng.uniform(0.02, 0.04)])
+    lifted = miss + [0.0, 0.0, rng.uniform(0.05, 0.07)]
+    missed = [Waypoint(miss, grasp.quat, OPEN, precise=True), Waypoint(miss, grasp.quat, CLOSED, precise=True, wait=grasp.wait),
+              Waypoint(lifted, grasp.quat, CLOSED), Waypoint(lifted, grasp.quat, OPEN, precise=True, wait=1)]
+    return waypoints[:k - 2] + missed + waypoints[k - 2:]
+
+
 # --- perturbed execution (DART) ----------------------------------------------------------------------------
 
 class Perturbation:
@@ -449,7 +469,7 @@ class Episode:
 def run_episode(task: str, seed: int, *, scene_seed: int | None = None, embodiment: str = "robot",
                 camera: str = "head", image_size: int = 128, transfer_object: str | None = None,
                 max_steps: int = 120, render: bool = True, perturb: float = 0.0,
-                stop_when_done: bool = False) -> Episode:
+                stop_when_done: bool = False, retry: float = 0.0) -> Episode:
     """One scripted episode of ``task``: the robot expert (embodiment="robot") or the simulated human.
 
     ``seed`` drives the demonstrator (speed, noise, approach side, the hand's look); ``scene_seed``
@@ -457,7 +477,9 @@ def run_episode(task: str, seed: int, *, scene_seed: int | None = None, embodime
     robot-like view). ``render=False`` skips the camera (for measuring success quickly; frames are empty).
     ``perturb`` > 0 executes the robot expert's actions through a ``Perturbation`` of that rate (its own seed
     stream, so the scene and the plan stay those of the unperturbed episode); the recorded actions are the
-    expert's, and ``result["perturbed_steps"]`` counts the steps that executed something else.
+    expert's, and ``result["perturbed_steps"]`` counts the steps that executed something else. ``retry`` is the
+    chance that a robot episode starts with a missed grasp (``with_missed_grasp``; its own seed stream too), and
+    ``result["retried"]`` says whether it did.
     """
     scene_seed = seed if scene_seed is None else scene_seed
     rng = np.random.default_rng([int(seed), 1])
@@ -469,6 +491,13 @@ def run_episode(task: str, seed: int, *, scene_seed: int | None = None, embodime
     with Env(task, scene_seed, image_size, embodiment=embodiment, camera=camera,
              transfer_object=transfer_object, hand_style=hand_style) as env:
         demo = (RobotExpert if embodiment == "robot" else HumanDemo)(env.spec, env, rng)
+        retried = False
+        if embodiment == "robot" and retry > 0.0:
+            retry_rng = np.random.default_rng([int(seed), 4])
+            if retry_rng.random() < retry:
+                planned = demo.waypoints
+                demo.waypoints = with_missed_grasp(planned, env.spec, env, retry_rng)
+                retried = len(demo.waypoints) > len(planned)
         perturbation = Perturbation(perturb if embodiment == "robot" else 0.0, np.random.default_rng([int(seed), 3]))
         frames, classes, actions, proprio = [], [], [], []
         while True:
@@ -482,6 +511,6 @@ def run_episode(task: str, seed: int, *, scene_seed: int | None = None, embodime
             env.step(perturbation.executed(a))
             if int(a[0]) == Mode.TERMINATE:
                 break
-        result = {**env.evaluate(), "perturbed_steps": perturbation.steps}
+        result = {**env.evaluate(), "perturbed_steps": perturbation.steps, "retried": retried}
     return Episode(np.stack(frames), np.stack(actions).astype(np.float32), np.stack(proprio).astype(np.float32),
                    np.stack(classes), result)
