@@ -382,8 +382,8 @@ def with_missed_grasp(waypoints: list[Waypoint], spec: TaskSpec, env: Env, rng: 
 
     Why: in the unmodified demonstrations the end of the expert's motion is always the end of the task, and the
     policy learned to terminate on that clock, whether or not the object came along (README, *What limits it*).
-    Here an empty gripper lifted over the object is followed by another try, not by *terminate*. Only tasks that
-    grasp an object have one; the drawer tasks' plans are returned unchanged."""
+    Here an empty gripper lifted over the object is followed by another try, not by *terminate*. Only the object
+    tasks have one; the drawer tasks' plans (a handle pulled, a front pushed) are returned unchanged."""
     if spec.verb in ("open", "close"):
         return waypoints
     k = next(i for i, wp in enumerate(waypoints) if wp.closedness == CLOSED)  # the grasp; before it: via, above, grasp (open)
