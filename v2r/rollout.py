@@ -157,15 +157,12 @@ def run_rollout(
             result.prompt_of_step.append(which)
             result.steps += 1
             said_terminate = said_terminate + 1 if mode == Mode.TERMINATE else 0
-            if 0 < said_terminate < terminate_after:
-                action = make_action(Mode.ARM, closedness=closedness)
-                mode = Mode.ARM
-            if mode == Mode.TERMINATE:
-                said_terminate = 0
-            else:
+            if 0 < said_terminate < terminate_after:  # not said often enough yet: hold still and look again
+                action, mode = make_action(Mode.ARM, closedness=closedness), Mode.ARM
+            elif mode != Mode.TERMINATE:
                 closedness = float(action[7])
             if mode == Mode.TERMINATE and which + 1 < len(prompts):
-                which += 1
+                which, said_terminate = which + 1, 0
                 result.prompt_switches.append(result.steps)
                 episode = model.start_episode(torch.from_numpy(prompts[which]))
                 continue
