@@ -123,16 +123,20 @@ def test_bad_inputs_are_user_errors(data, tmp_path):
         train(_opts(data, tmp_path / "run", image_size=30, patch_size=8))
 
 
-def test_frame_size_patch_size_and_state_frames_override_the_preset():
+def test_frame_size_patch_size_state_frames_and_depths_override_the_preset():
     from v2r.train import requested_config
 
-    m = requested_config(TrainOptions(data=Path("d"), out=Path("o"), image_size=96, patch_size=12, state_frames=6)).model
-    assert (m.image_size, m.patch_size, m.tokens_per_frame, m.state_frames) == (96, 12, 64, 6)
+    m = requested_config(TrainOptions(data=Path("d"), out=Path("o"), image_size=96, patch_size=12, state_frames=6,
+                                      fusion_depth=4, decoder_depth=3)).model
+    assert (m.image_size, m.patch_size, m.tokens_per_frame, m.state_frames, m.fusion_depth, m.decoder_depth) == (96, 12, 64, 6, 4, 3)
+    assert m.vit_depth == get_preset("tiny").model.vit_depth
     assert requested_config(TrainOptions(data=Path("d"), out=Path("o"))).model == get_preset("tiny").model
     with pytest.raises(UserError, match="conv stem's stride 4"):
         requested_config(TrainOptions(data=Path("d"), out=Path("o"), image_size=96, patch_size=6))
     with pytest.raises(UserError, match="--state-frames must be ≥ 1"):
         requested_config(TrainOptions(data=Path("d"), out=Path("o"), state_frames=0))
+    with pytest.raises(UserError, match="--decoder-depth must be ≥ 1, got 0"):
+        requested_config(TrainOptions(data=Path("d"), out=Path("o"), decoder_depth=0))
     assert requested_config(TrainOptions(data=Path("d"), out=Path("o"), terminate_weight=4.0)).losses.terminate_weight == 4.0
     with pytest.raises(UserError, match="--terminate-weight must be ≥ 0"):
         requested_config(TrainOptions(data=Path("d"), out=Path("o"), terminate_weight=-1.0))

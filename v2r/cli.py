@@ -173,6 +173,8 @@ def train(
     image_size: Optional[int] = typer.Option(None, "--image-size", help="Side of the frames in pixels (default: the preset's)."),
     patch_size: Optional[int] = typer.Option(None, "--patch-size", help="Pixels per ViT patch side (default: the preset's)."),
     state_frames: Optional[int] = typer.Option(None, "--state-frames", help="Robot frames the policy sees at each step, k (default: the preset's)."),
+    fusion_depth: Optional[int] = typer.Option(None, "--fusion-depth", help="Layers of the state-prompt encoder (default: the preset's; the paper's is 4)."),
+    decoder_depth: Optional[int] = typer.Option(None, "--decoder-depth", help="Layers of the action decoder (default: the preset's; the paper's is 4)."),
     hold_steps: Optional[int] = typer.Option(None, "--hold-steps", help="Steps past an episode's end, holding its last frame, that final-step draws may land on (default: the preset's)."),
     terminate_weight: Optional[float] = typer.Option(None, "--terminate-weight", help="Weight of a terminate action's mode target in the action loss; every other target weighs 1 (default: the preset's)."),
     precision: str = typer.Option("bf16", help="bf16 (autocast where supported) or fp32."),
@@ -203,7 +205,7 @@ def train(
     opts = TrainOptions(
         data=data, out=out, preset=preset, policy=policy, steps=steps, batch_size=batch_size, lr=lr, mixture=mixture,
         disable_losses=disabled, seed=seed, init_vit=init_vit, image_size=image_size, patch_size=patch_size, state_frames=state_frames,
-        terminate_weight=terminate_weight, precision=precision, device=device, resume=resume,
+        fusion_depth=fusion_depth, decoder_depth=decoder_depth, terminate_weight=terminate_weight, precision=precision, device=device, resume=resume,
         log_every=log_every, val_every=val_every, checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints,
         extra_train={k: v for k, v in (("warmup_steps", warmup_steps), ("final_hold_steps", hold_steps)) if v is not None},
     )

@@ -79,6 +79,8 @@ class TrainOptions:
     image_size: int | None = None  # the frames' side in pixels (default: the preset's)
     patch_size: int | None = None  # pixels per ViT patch side (default: the preset's)
     state_frames: int | None = None  # k, the robot's frames the policy sees at each step (default: the preset's)
+    fusion_depth: int | None = None  # layers of the state-prompt encoder (default: the preset's)
+    decoder_depth: int | None = None  # layers of the action decoder (default: the preset's)
     terminate_weight: float | None = None  # LossConfig.terminate_weight (default: the preset's)
     extra_train: dict = field(default_factory=dict)  # further TrainConfig overrides
 
@@ -112,13 +114,15 @@ def requested_config(opts: TrainOptions, base: Config | None = None) -> Config:
             train[name] = getattr(opts, name)
     if opts.mixture is not None:
         train["mixture"] = parse_mixture(opts.mixture)
-    model = {name: getattr(opts, name) for name in ("image_size", "patch_size", "state_frames") if getattr(opts, name) is not None}
+    model = {name: getattr(opts, name) for name in ("image_size", "patch_size", "state_frames", "fusion_depth", "decoder_depth")
+             if getattr(opts, name) is not None}
     if model:
         config = config.replace(model=model)
         m = config.model
         stride = 2**m.conv_stem_layers
-        if m.state_frames < 1:
-            raise UserError(f"--state-frames must be ≥ 1, got {m.state_frames}")
+        for name in ("state_frames", "fusion_depth", "decoder_depth"):
+            if getattr(m, name) < 1:
+                raise UserError(f"--{name.replace('_', '-')} must be ≥ 1, got {getattr(m, name)}")
         if m.image_size < 1 or m.patch_size < 1 or m.image_size % m.patch_size or m.patch_size % stride:
             raise UserError(f"--image-size {m.image_size} must be a multiple of --patch-size {m.patch_size}, "
                             f"and the patch size a multiple of the conv stem's stride {stride}")
