@@ -1,9 +1,10 @@
 """``v2r pretrain``: a start for the image encoder φ, learned from a dataset's own frames.
 
 The paper starts φ from a pretrained ViT. Nothing can be downloaded here, and a ViT trained from scratch inside
-the policy, at the step budget of a CPU, barely learns where things are: the shipped policy does no better than
-repeating its previous action (README, "What limits it"). This trains φ alone, one frame at a time, on two
-things the simulator knows about every frame that ``v2r collect`` stored:
+the policy, at the step budget of a CPU, barely learns where things are: the policy trained so did no better than
+repeating its previous action (examples/results/EXPERIMENTS.md, "What limited commit 4074033's checkpoint").
+This trains φ alone, one frame at a time, on two things the simulator knows about every frame that
+``v2r collect`` stored:
 
 - what each patch shows: the share of its pixels of each scene class (counter, cabinet, each drawer, handles,
   robot arm, gripper, human hand, each object; ``v2r.sim.env.SCENE_CLASSES``), a soft cross-entropy per token;

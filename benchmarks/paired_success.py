@@ -1,0 +1,104 @@
+"""Two checkpoints' successes on the same scenes, and whether the difference is more than the noise.
+
+    python benchmarks/paired_success.py \
+        --a examples/results/dev/data2400_steps7200_state8_*.json \
+        --b examples/results/dev/noaux_data2400_steps7200_state8_*.json
+
+Reads ``v2r eval`` reports of two checkpoints (each side any number of reports; where a report holds several
+checkpoints, ``--a-model``/``--b-model`` pick one by a part of its path). For each side it prints how many
+rollouts reached each milestone and how many terminated before the task was done; then it pairs the rollouts
+that share a scene (the protocol's seed, task, prompt source and trial, and the same scene seed) and prints
+both sides' successes on those, the difference, and the number of discordant scenes, where only one side
+succeeded. Under the hypothesis that the two are equally good each discordant scene is a fair coin, so the
+difference has standard error √discordant (McNemar's test); the rule we ship by is a gain of more than one.
+``--per-task`` adds successes per task and per prompt source.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections import Counter
+from pathlib import Path
+
+MILESTONES = ("reached", "grasped", "released", "success")
+
+
+def load_side(paths: list[Path], model: str) -> dict[tuple, dict]:
+    """The records of one checkpoint, keyed by the scene they ran on.
+
+    One run may appear under several paths (``last`` and its step); a scene that appears twice means the
+    reports hold two checkpoints, which ``model`` must tell apart.
+    """
+    records: dict[tuple, dict] = {}
+    for path in paths:
+        report = json.loads(path.read_text())
+        seed = report["protocol"]["seed"]
+        for record in report["records"]:
+            if model not in record["checkpoint"]:
+                continue
+            key = (seed, record["task"], record["source"], record["index"])
+            if key in records:
+                raise SystemExit(f"{path}: scene {key} appears twice; give one checkpoint per side (--a-model/--b-model)")
+            records[key] = record
+    if not records:
+        raise SystemExit(f"no records in {len(paths)} report(s) for model {model!r}")
+    return records
+
+
+def milestone_counts(records: list[dict]) -> list[int]:
+    """Rollouts past each milestone (reached, grasped, released) and successes, as Fig. 7 counts them."""
+    return [sum(r["progress"] > i for r in records) for i in range(3)] + [sum(r["success"] for r in records)]
+
+
+def describe(name: str, records: dict[tuple, dict]) -> str:
+    recs = list(records.values())
+    counts = " / ".join(str(c) for c in milestone_counts(recs))
+    early = sum(r["terminated"] and not r["success"] for r in recs)
+    checkpoints = ", ".join(sorted({r["checkpoint"] for r in recs}))
+    return f"{name} ({checkpoints}): {len(recs)} rollouts, {' / '.join(MILESTONES)} {counts}, terminated early {early}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--a", nargs="+", type=Path, required=True, help="reports of the first checkpoint")
+    parser.add_argument("--b", nargs="+", type=Path, required=True, help="reports of the second checkpoint")
+    parser.add_argument("--a-model", default="", help="only A records whose checkpoint path contains this")
+    parser.add_argument("--b-model", default="", help="only B records whose checkpoint path contains this")
+    parser.add_argument("--per-task", action="store_true", help="also successes per task and prompt source")
+    args = parser.parse_args()
+
+    a, b = load_side(args.a, args.a_model), load_side(args.b, args.b_model)
+    print(describe("A", a))
+    print(describe("B", b))
+    shared = sorted(set(a) & set(b))
+    if not shared:
+        raise SystemExit("A and B share no scene: evaluate both with the same --seed, --trials and --prompts")
+    moved = [k for k in shared if a[k]["scene_seed"] != b[k]["scene_seed"]]
+    if moved:
+        raise SystemExit(f"{len(moved)} scenes have the same trial but another scene seed, e.g. {moved[0]}: "
+                         "the two were not evaluated by the same protocol")
+    wins_a = sum(a[k]["success"] for k in shared)
+    wins_b = sum(b[k]["success"] for k in shared)
+    discordant = sum(a[k]["success"] != b[k]["success"] for k in shared)
+    se = math.sqrt(discordant)
+    ratio = f"{(wins_b - wins_a) / se:+.1f} standard errors" if discordant else "no discordant scene"
+    print(f"{len(shared)} paired scenes: A {wins_a}, B {wins_b}, B − A {wins_b - wins_a:+d}, "
+          f"discordant {discordant}, standard error {se:.1f}: {ratio}")
+
+    if args.per_task:
+        for label, field in (("task", "task"), ("prompts", "source")):
+            per_a, per_b = Counter(), Counter()
+            total = Counter()
+            for k in shared:
+                total[a[k][field]] += 1
+                per_a[a[k][field]] += a[k]["success"]
+                per_b[b[k][field]] += b[k]["success"]
+            print(f"\n{label:54s} {'A':>4s} {'B':>4s} {'of':>4s}")
+            for value in sorted(total):
+                print(f"{value:54s} {per_a[value]:4d} {per_b[value]:4d} {total[value]:4d}")
+
+
+if __name__ == "__main__":
+    main()
