@@ -46,18 +46,21 @@ def test_plan_rejects_bad_arguments():
 
 
 def test_summarize_counts_by_verb_and_milestone():
-    def rec(model, verb, success, progress, task):
+    def rec(model, verb, success, progress, task, other=False):
         names = ["reached", "grasped", "lifted", "terminated"]
         return {"model": model, "source": "human", "verb": verb, "task": task, "success": success, "progress": progress,
-                "milestones": {n: i < progress for i, n in enumerate(names)}, "steps": 10, "still_steps": 3 * (not success)}
+                "milestones": {n: i < progress for i, n in enumerate(names)}, "steps": 10, "still_steps": 3 * (not success),
+                "held_other_first": other}
 
-    records = [rec("A", "pick", True, 4, "pick x"), rec("A", "pick", False, 2, "pick x"), rec("A", "open", False, 0, "open y")]
+    records = [rec("A", "pick", True, 4, "pick x"), rec("A", "pick", False, 2, "pick x"), rec("A", "open", False, 0, "open y", other=True)]
     t = summarize(records, "paper9")
     row = t["success"][0]
     assert row["pick"] == 0.5 and row["open"] == 0.0 and row["overall"] == pytest.approx(1 / 3) and row["trials"] == 3
     assert row["still"] == pytest.approx(6 / 30)  # still steps over all steps of the row
     pick = next(p for p in t["partial"] if p["task"] == "pick x")
     assert pick["1. reached"] == 1.0 and pick["2. grasped"] == 1.0 and pick["3. lifted"] == 0.5 and pick["4. terminated"] == 0.5
+    assert pick["held another object first"] == 0.0
+    assert next(p for p in t["partial"] if p["task"] == "open y")["held another object first"] == 1.0
 
 
 def test_eval_fills_a_row_per_checkpoint(tmp_path):

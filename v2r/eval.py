@@ -123,7 +123,9 @@ def _run_trial(args: tuple) -> list[dict]:
         ev = result.evaluation
         record = {
             "checkpoint": path, **asdict(trial), "success": bool(ev["success"]), "progress": int(ev["progress"]),
-            "milestones": ev["milestones"], "steps": result.steps, "still_steps": result.still_steps, "terminated": result.terminated, "policy_ms": result.policy_ms,
+            "milestones": ev["milestones"], "first_held": ev["first_held"], "held_other_first": ev["held_other_first"],
+            "closest_m": ev["closest_m"], "steps": result.steps, "still_steps": result.still_steps,
+            "terminated": result.terminated, "policy_ms": result.policy_ms,
         }
         if result.frames:
             name = f"{slug(Path(path).name)}/{slug(trial.task)}_{trial.source}_{trial.index}_{'success' if record['success'] else 'failure'}"
@@ -205,7 +207,8 @@ def _rate(values: list[bool]) -> float:
 
 def summarize(records: list[dict], suite: str) -> dict:
     """Table I (success per verb and overall; rows = model × prompt source), Fig. 7 (partial success: the
-    share of trials reaching each milestone, per task) and, for transfer, Table III (per prompt verb)."""
+    share of trials reaching each milestone, per task, and of those whose first grasp took another object than
+    the task's) and, for transfer, Table III (per prompt verb)."""
     rows: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
         rows[(r["model"], r["source"])].append(r)
@@ -221,7 +224,8 @@ def summarize(records: list[dict], suite: str) -> dict:
             tr = [r for r in rs if r["task"] == task]
             names = list(tr[0]["milestones"])
             partial.append({"model": model, "prompts": source, "task": task,
-                            **{f"{i + 1}. {n}": _rate([r["progress"] > i for r in tr]) for i, n in enumerate(names)}, "trials": len(tr)})
+                            **{f"{i + 1}. {n}": _rate([r["progress"] > i for r in tr]) for i, n in enumerate(names)},
+                            "held another object first": _rate([r["held_other_first"] for r in tr]), "trials": len(tr)})
     out = {"success": table, "partial": partial, "verbs": verbs}
     if suite == "transfer":
         out["transfer_objects"] = sorted({r["task"].split(" @ ")[1] for r in records})
@@ -252,10 +256,11 @@ def print_tables(report: dict, console) -> None:
     console.print(table)
     partial = Table(title="Partial success (Fig. 7): share of trials reaching each milestone, in order "
                     "(3 = released at the right place, or the drawer/bottle state; see v2r.sim.tasks)")
-    for col in ("model", "prompts", "task", "1 reach", "2 grasp", "3 place", "4 end"):
+    for col in ("model", "prompts", "task", "1 reach", "2 grasp", "3 place", "4 end", "other object first"):
         partial.add_column(col, justify="left" if col in ("model", "prompts", "task") else "right")
     for row in t["partial"]:
-        partial.add_row(row["model"], row["prompts"], row["task"], *[_pct(row[k]) for k in row if k[:1].isdigit()])
+        cells = [_pct(row[k]) for k in row if k[:1].isdigit()] + [_pct(row["held another object first"])]
+        partial.add_row(row["model"], row["prompts"], row["task"], *cells)
     console.print(partial)
 
 

@@ -5,7 +5,7 @@ import pytest
 
 from v2r.actions import ActionSpace, Mode
 from v2r.sim.experts import run_episode
-from v2r.sim.tasks import PAPER9, suite_tasks
+from v2r.sim.tasks import PAPER9, get_task, suite_tasks
 
 OTHER = [t for t in suite_tasks("all") if t not in PAPER9]
 CASES = [(t, s) for t in PAPER9 for s in (0, 1)] + [(t, 0) for t in OTHER]
@@ -18,6 +18,10 @@ def test_demonstrator_succeeds(task, seed, embodiment):
     assert ep.success, f"{embodiment} failed {task!r} seed {seed}: {ep.result['milestones']}"
     assert int(ep.actions[-1, 0]) == Mode.TERMINATE and np.all(ep.actions[:-1, 0] == Mode.ARM)
     assert 8 <= len(ep.actions) <= 80
+    spec = get_task(task)
+    expected = {"open": f"{spec.drawer} drawer handle", "close": None}.get(spec.verb, spec.target)
+    assert ep.result["first_held"] == expected, f"{embodiment} on {task!r} first held {ep.result['first_held']!r}"
+    assert not ep.result["held_other_first"] and ep.result["closest_m"] <= 0.06
     if embodiment == "robot":  # the robot expert stays inside the action ranges (the human need not)
         space = ActionSpace()
         assert space.to_bins(ep.actions)[1] == 0

@@ -37,3 +37,18 @@ def test_terminating_early_fails_and_milestones_stay_ordered():
         env.terminate()
         out = env.evaluate()
         assert out["progress"] == 0 and not out["success"] and out["terminated_by_policy"]
+
+
+def test_the_judge_names_what_was_grasped_first_even_when_it_is_the_wrong_object():
+    with Env("move rxbar chocolate near coke can", seed=0, image_size=16, n_distractors=0) as env:
+        assert env.evaluate()["first_held"] is None
+        pos, _ = env.world.pose("coke can")  # the reference object, not the one to move
+        _go(env, pos + [0, 0, 0.15])
+        _go(env, pos + [0, 0, 0.02])
+        for _ in range(4):
+            env.step(make_action(Mode.ARM, (0, 0, 0), (0, 0, 0), 1.0))
+        _go(env, pos + [0, 0, 0.2], closedness=1.0)
+        assert env.world.pose("coke can")[0][2] > pos[2] + 0.1, "the scripted grasp must lift the can"
+        out = env.evaluate()
+        assert out["first_held"] == "coke can" and out["held_other_first"] and out["progress"] == 0
+        assert out["closest_m"] > 0.03  # the rxbar, the object to move, was never reached

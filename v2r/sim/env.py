@@ -5,7 +5,8 @@
         env.step(action)                      # (11,) action: EE deltas through IK, gripper, 48 physics substeps
         ...
         env.step(terminate_action)            # or env.terminate()
-        env.evaluate()                        # {"milestones": {...}, "success": bool, "progress": 0..4}
+        env.evaluate()                        # {"milestones": {...}, "success": bool, "progress": 0..4,
+                                              #  "first_held", "held_other_first", "closest_m": see v2r.sim.tasks}
 
 ``seed`` is the *scene* seed: it fixes the object layout, the distractors and how everything looks, so two
 ``Env``s with the same task and seed start identical (co-located human–robot episodes use this).

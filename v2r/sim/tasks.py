@@ -249,6 +249,10 @@ class Judge:
         self.spec, self.world, self.agent = spec, world, agent
         self.progress = Progress(met=[False] * 4)
         self.terminated = False
+        # what the agent took hold of first (an object's name, "<drawer> drawer handle", "cabinet"), or None:
+        # tells a grasp of the wrong object from no grasp at all
+        self.first_held: str | None = None
+        self.closest = float("inf")  # the grasp point's closest approach to the target (m), until reached
         if spec.target:
             _, orn = world.pose(spec.target)
             self.progress.initial_up = matrix_from_quat(orn)[:, 2]
@@ -268,7 +272,8 @@ class Judge:
         body, link = self._target_ref()
         if not m[0]:
             reach = REACH_DIST_CLOSE if s.verb == "close" else REACH_DIST
-            m[0] = aabb_distance(c, body, link, a.grasp_point()) <= reach
+            self.closest = min(self.closest, aabb_distance(c, body, link, a.grasp_point()))
+            m[0] = self.closest <= reach
         if m[0] and not m[1]:
             if s.verb == "close":
                 q = w.drawer_q(s.drawer)
@@ -276,6 +281,8 @@ class Judge:
                     w.cabinet.body, None)
             else:
                 m[1] = a.held() == (body, link)
+        if self.first_held is None and a.held() is not None:
+            self.first_held = self._name(*a.held())
         if s.verb == "knock over" and a.held() == (body, link):
             self.progress.max_tilt_held = max(self.progress.max_tilt_held, self._turned())
         if terminated and not self.terminated:
@@ -283,6 +290,13 @@ class Judge:
             self.terminated = True
             m[2] = m[1] and self._placed()
             m[3] = m[2]
+
+    def _name(self, body: int, link: int) -> str:
+        w = self.world
+        if body == w.cabinet.body:
+            handles = {w.cabinet.links[d] + 1: d for d in cab.DRAWERS}
+            return f"{handles[link]} drawer handle" if link in handles else "cabinet"
+        return next((name for name, b in w.objects.items() if b == body), "something else")
 
     def _turned(self) -> float:
         _, orn = self.world.pose(self.spec.target)
@@ -333,7 +347,10 @@ class Judge:
         if not self.terminated:
             met[2] = met[1] and self._placed()
         ordered = [all(met[: i + 1]) for i in range(4)]
-        return {"milestones": dict(zip(names, ordered)), "success": ordered[-1], "progress": sum(ordered)}
+        held_other = self.first_held is not None and self.first_held != self._name(*self._target_ref())
+        return {"milestones": dict(zip(names, ordered)), "success": ordered[-1], "progress": sum(ordered),
+                "first_held": self.first_held, "held_other_first": held_other,
+                "closest_m": round(self.closest, 4) if np.isfinite(self.closest) else None}
 
 
 def _over_cabinet(world, pos: np.ndarray) -> bool:
