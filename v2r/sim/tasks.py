@@ -270,6 +270,7 @@ class Judge:
         s, w, a, m = self.spec, self.world, self.agent, self.progress.met
         c = w.client
         body, link = self._target_ref()
+        held = a.held()
         if not m[0]:
             reach = REACH_DIST_CLOSE if s.verb == "close" else REACH_DIST
             self.closest = min(self.closest, aabb_distance(c, body, link, a.grasp_point()))
@@ -280,10 +281,10 @@ class Judge:
                 m[1] = self.progress.initial_q - q >= PUSH_MIN and a.touching(
                     w.cabinet.body, None)
             else:
-                m[1] = a.held() == (body, link)
-        if self.first_held is None and a.held() is not None:
-            self.first_held = self._name(*a.held())
-        if s.verb == "knock over" and a.held() == (body, link):
+                m[1] = held == (body, link)
+        if self.first_held is None and held is not None:
+            self.first_held = self._name(*held)
+        if s.verb == "knock over" and held == (body, link):
             self.progress.max_tilt_held = max(self.progress.max_tilt_held, self._turned())
         if terminated and not self.terminated:
             # judged once, at the moment the policy says it is done; a later state changes nothing
