@@ -26,7 +26,7 @@ from v2r.checkpoint import load_checkpoint
 from v2r.data.episodes import load_dataset
 from v2r.data.loader import VAL_STREAM, BatchBuilder, FrameCache, PairedLoader
 from v2r.data.sampling import PairSampler, split_episodes
-from v2r.train import autocast_context, evaluate
+from v2r.train import autocast_context, evaluate, resolve_precision
 
 
 def reference_errors(dataset, records: list[dict], horizon: int) -> dict[str, float]:
@@ -66,13 +66,14 @@ def main() -> None:
     sampler = PairSampler(val, config.train.mixture, name="validation", strict=False)
     builder = BatchBuilder(dataset, config, space, FrameCache(dataset, config.model.image_size))
     common = dict(pairs_per_batch=8, samples_per_pair=4, seed=args.seed, augment=False, stream=VAL_STREAM)
-    metrics = evaluate(model, PairedLoader(sampler, builder, **common), args.batches, device=torch.device("cpu"), precision="bf16")
+    precision = resolve_precision("auto", torch.device("cpu"))  # as training validated it: bf16 where it is native
+    metrics = evaluate(model, PairedLoader(sampler, builder, **common), args.batches, device=torch.device("cpu"), precision=precision)
     ref = reference_errors(dataset, val, config.model.horizon)
 
     # P(terminate): half the draws at an episode's end (its last step or one of two hold steps after it)
     ends = PairedLoader(sampler, builder, final_step_fraction=0.5, final_hold_steps=2, **common)
     p_term = {"mid-episode": [], "last step": [], "hold": []}
-    with torch.no_grad(), autocast_context(torch.device("cpu"), "bf16"):
+    with torch.no_grad(), autocast_context(torch.device("cpu"), precision):
         for i in range(args.batches):
             b = ends.batch(i)
             z_prompt = model.prompt_resampler(model.encode_images(b["prompt"]))

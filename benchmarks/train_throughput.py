@@ -2,7 +2,7 @@
 
 - pair sharing (the preset's S timesteps per pair, each pair's frames encoded once) vs one timestep per pair,
   at the same number of samples per step;
-- bf16 autocast vs fp32;
+- bf16 autocast vs fp32 (pair sharing is measured at the precision ``v2r train --precision auto`` picks here);
 - the share of each step spent waiting for data (the loader builds batches ahead in a thread), and what building
   a batch costs on its own, as a share of a step.
 
@@ -26,7 +26,7 @@ from v2r.checkpoint import build_policy
 from v2r.data.episodes import load_dataset
 from v2r.data.loader import BatchBuilder, FrameCache, PairedLoader
 from v2r.data.sampling import PairSampler
-from v2r.train import TrainOptions, make_optimizer, requested_config, train_step
+from v2r.train import TrainOptions, make_optimizer, requested_config, resolve_precision, train_step
 
 
 def measure(dataset, config, *, samples_per_pair: int, precision: str, steps: int, warmup: int) -> dict:
@@ -82,14 +82,17 @@ def main() -> None:
             root = make_dataset(Path(tmp), tasks=tuple(f"task {i}" for i in range(8)), image_size=config.model.image_size, lengths=(30, 50))
         dataset = load_dataset(root)
         shared = config.train.timesteps_per_pair
+        auto = resolve_precision("auto", torch.device("cpu"))
+        other = "fp32" if auto == "bf16" else "bf16"
         settings = {
-            f"bf16, {shared} timesteps/pair": dict(samples_per_pair=shared, precision="bf16"),
-            "bf16, 1 timestep/pair": dict(samples_per_pair=1, precision="bf16"),
-            f"fp32, {shared} timesteps/pair": dict(samples_per_pair=shared, precision="fp32"),
+            f"{auto}, {shared} timesteps/pair": dict(samples_per_pair=shared, precision=auto),
+            f"{auto}, 1 timestep/pair": dict(samples_per_pair=1, precision=auto),
+            f"{other}, {shared} timesteps/pair": dict(samples_per_pair=shared, precision=other),
         }
         m = config.model
         print(f"tiny preset, {m.image_size} px, patch {m.patch_size}, {m.state_frames} state frames, {config.train.batch_size} samples/step, "
-              f"{torch.get_num_threads()} threads, {args.steps} timed steps each")
+              f"{torch.get_num_threads()} threads, {args.steps} timed steps each; {torch.backends.cpu.get_cpu_capability()} CPU, "
+              f"bf16 {'native' if auto == 'bf16' else 'emulated'}, so --precision auto trains in {auto}")
         results = {}
         for name, kw in settings.items():
             results[name] = r = measure(dataset, config, steps=args.steps, warmup=args.warmup, **kw)
@@ -99,7 +102,8 @@ def main() -> None:
             )
         names = list(settings)
         print(f"pair sharing vs one timestep per pair: {results[names[0]]['samples_per_s'] / results[names[1]]['samples_per_s']:.2f}×")
-        print(f"bf16 vs fp32:                          {results[names[0]]['samples_per_s'] / results[names[2]]['samples_per_s']:.2f}×")
+        bf16, fp32 = (names[0], names[2]) if auto == "bf16" else (names[2], names[0])
+        print(f"bf16 vs fp32:                          {results[bf16]['samples_per_s'] / results[fp32]['samples_per_s']:.2f}×")
 
 
 if __name__ == "__main__":

@@ -153,14 +153,29 @@ def test_wrong_image_size_is_a_clear_error():
         make_model().encode_images(torch.zeros(2, 64, 64, 3, dtype=torch.uint8))
 
 
+@pytest.mark.parametrize("native", [True, False])
+def test_auto_inference_precision_is_bf16_only_for_wide_models_where_bf16_is_native(monkeypatch, native):
+    import v2r.train
+    from v2r.rollout import prepare_for_inference
+
+    monkeypatch.setattr(v2r.train, "native_bf16", lambda device: native)
+    wide = Vid2Robot(MICRO.replace(model=dict(width=384)), ActionSpace(bins=MICRO.model.action_bins))
+    assert prepare_for_inference(wide, "auto", pack=False)[1] == ("bf16" if native else "fp32")
+    assert prepare_for_inference(make_model(), "auto", pack=False)[1] == "fp32"  # narrow: fp32 either way
+
+
 def test_bf16_weights_for_inference():
     from v2r.rollout import PackedLinear, prepare_for_inference
 
     model = make_model()
+    packs = PackedLinear.available(model)  # oneDNN packs bf16 weights only on CPUs where it runs bf16
     plain, _ = prepare_for_inference(copy.deepcopy(model), "bf16", pack=False)
     model, precision = prepare_for_inference(model, "bf16")
     assert precision == "bf16" and model.image_encoder.pos_embed.dtype == torch.bfloat16
-    assert isinstance(model.action_head, PackedLinear) and not any(type(x) is torch.nn.Linear for x in model.modules())
+    if packs:
+        assert isinstance(model.action_head, PackedLinear) and not any(type(x) is torch.nn.Linear for x in model.modules())
+    else:  # plain bf16 linear layers instead
+        assert not any(isinstance(x, PackedLinear) for x in model.modules())
     m = MICRO.model
     g = torch.Generator().manual_seed(2)
     prompt = torch.randint(0, 256, (m.prompt_frames, m.image_size, m.image_size, 3), generator=g, dtype=torch.uint8)
@@ -171,7 +186,6 @@ def test_bf16_weights_for_inference():
         out = model.act(packed_episode, frame)
         assert torch.equal(out["bins"], plain.act(plain_episode, frame)["bins"])
     assert out["bins"].shape == (m.horizon, 11) and out["actions"].dtype == torch.float32
-    assert prepare_for_inference(make_model(), "auto")[1] == "fp32"  # narrow models run fastest in fp32
 
 
 def test_decoding_is_chosen_at_inference_time():

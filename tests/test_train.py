@@ -17,7 +17,7 @@ from synthetic import make_dataset  # noqa: E402
 from v2r.actions import ActionSpace  # noqa: E402
 from v2r.config import PAPER, TrainConfig, get_preset  # noqa: E402
 from v2r.errors import UserError  # noqa: E402
-from v2r.train import TrainOptions, learning_rate, make_optimizer, train, train_step  # noqa: E402
+from v2r.train import TrainOptions, learning_rate, make_optimizer, native_bf16, resolve_precision, train, train_step  # noqa: E402
 
 SMALL = get_preset("tiny").replace(
     model=dict(
@@ -121,6 +121,36 @@ def test_bad_inputs_are_user_errors(data, tmp_path):
         train(_opts(data, tmp_path / "run", batch_size=7))
     with pytest.raises(UserError, match="--image-size 30 must be a multiple of --patch-size 8"):
         train(_opts(data, tmp_path / "run", image_size=30, patch_size=8))
+
+
+@pytest.mark.parametrize("amx, avx512_bf16, native", [(True, False, True), (False, True, True), (False, False, False)])
+def test_auto_precision_takes_bf16_only_where_the_cpu_has_it(monkeypatch, amx, avx512_bf16, native):
+    from rich.console import Console
+
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16, raising=False)
+    cpu = torch.device("cpu")
+    assert native_bf16(cpu) is native
+    assert resolve_precision("auto", cpu) == ("bf16" if native else "fp32")
+    console = Console(record=True, width=200)
+    assert resolve_precision("bf16", cpu, console) == "bf16" and resolve_precision("fp32", cpu, console) == "fp32"
+    assert ("bf16 is emulated" in console.export_text()) is not native  # asked for explicitly: kept, with a warning
+    with pytest.raises(UserError, match="choose auto, bf16 or fp32"):
+        resolve_precision("fp16", cpu)
+
+
+def test_training_runs_at_the_resolved_precision(data, tmp_path, monkeypatch):
+    from rich.console import Console
+
+    import v2r.train as train_module
+
+    monkeypatch.setattr(train_module, "native_bf16", lambda device: False)
+    seen = []
+    real_step = train_module.train_step
+    monkeypatch.setattr(train_module, "train_step", lambda *a, **kw: seen.append(kw["precision"]) or real_step(*a, **kw))
+    console = Console(record=True, width=300)
+    train(_opts(data, tmp_path / "run", steps=1), console=console)
+    assert seen == ["fp32"] and ", fp32;" in console.export_text()
 
 
 def test_frame_size_patch_size_state_frames_and_depths_override_the_preset():

@@ -177,7 +177,7 @@ def train(
     decoder_depth: Optional[int] = typer.Option(None, "--decoder-depth", help="Layers of the action decoder (default: the preset's; the paper's is 4)."),
     hold_steps: Optional[int] = typer.Option(None, "--hold-steps", help="Steps past an episode's end, holding its last frame, that final-step draws may land on (default: the preset's)."),
     terminate_weight: Optional[float] = typer.Option(None, "--terminate-weight", help="Weight of a terminate action's mode target in the action loss; every other target weighs 1 (default: the preset's)."),
-    precision: str = typer.Option("bf16", help="bf16 (autocast where supported) or fp32."),
+    precision: str = typer.Option("auto", help="auto (bf16 autocast where the hardware has it, else fp32), bf16 or fp32."),
     device: Optional[str] = typer.Option(None, help="cpu or cuda (default: cuda when available)."),
     log_every: Optional[int] = typer.Option(None, "--log-every", help="Steps between metrics lines."),
     val_every: Optional[int] = typer.Option(None, "--val-every", help="Steps between validation passes."),
@@ -226,7 +226,7 @@ def pretrain(
     batch_size: int = typer.Option(256, "--batch-size", help="Frames per step."),
     lr: float = typer.Option(1e-3, help="Peak learning rate (cosine to 1/50 of it)."),
     seed: int = typer.Option(0, help="Seed of the weights and batches; also the data split, which must match `v2r train --seed`."),
-    precision: str = typer.Option("bf16", help="bf16 (autocast) or fp32."),
+    precision: str = typer.Option("auto", help="auto (bf16 autocast where the hardware has it, else fp32), bf16 or fp32."),
 ) -> None:
     """Pretrain the image encoder on a dataset's frames: what each patch shows, where the gripper is.
 

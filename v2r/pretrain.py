@@ -57,7 +57,7 @@ class PretrainOptions:
     lr: float = 1e-3
     warmup_steps: int = 100
     seed: int = 0
-    precision: str = "bf16"
+    precision: str = "auto"  # auto | bf16 | fp32 (``v2r.train.resolve_precision``)
     val_every: int = 250
 
 
@@ -218,9 +218,11 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
     from rich.console import Console
     from safetensors.torch import save_file
 
-    from v2r.train import autocast_context, learning_rate, make_optimizer, step_progress
+    from v2r.train import autocast_context, learning_rate, make_optimizer, resolve_precision, step_progress
 
     console = console or Console()
+    # recorded resolved, so the encoder's metadata says what it trained at
+    opts = dataclasses.replace(opts, precision=resolve_precision(opts.precision, torch.device("cpu"), console))
     out = Path(opts.out)
     if out.suffix != ".safetensors":
         raise UserError(f"--out {out}: give a .safetensors file name (what `v2r train --init-vit` takes)")
@@ -246,7 +248,7 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
         train_data = _gather(dataset, train_records, cache, grid, len(names), lambda: bar.advance(task))
         val_data = _gather(dataset, val_records, cache, grid, len(names), lambda: bar.advance(task))
     mean, std = train_data.proprio.mean(0), train_data.proprio.std(0) + 1e-6
-    console.print(f"pretraining φ ({m.image_size} px, patch {m.patch_size}) on {len(train_data.frames):,} frames of "
+    console.print(f"pretraining φ ({m.image_size} px, patch {m.patch_size}, {opts.precision}) on {len(train_data.frames):,} frames of "
                   f"{len(train_records)} episodes; validation {len(val_data.frames):,} frames of {len(val_records)}")
 
     torch.manual_seed(opts.seed)

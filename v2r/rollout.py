@@ -39,8 +39,8 @@ def prepare_for_inference(
     bf16 casts the weights themselves, once: autocast casts every weight again at every control step (paper
     preset, cached step: 10.7 Hz with bf16 weights, 10.0 Hz under autocast). ``auto`` picks bf16 for wide models and
     fp32 for narrow ones, as measured by benchmarks/control_rate.py (at width 128 the matrices are too small
-    for AMX to pay off). On a CPU, bf16 also packs every linear layer's weight once (``pack``, see
-    ``PackedLinear``). ``decoding`` sets how a Vid2Robot policy turns its bin logits into actions
+    for AMX to pay off), and fp32 wherever bf16 is emulated (``v2r.train.native_bf16``). On a CPU, bf16 also
+    packs every linear layer's weight once (``pack``, see ``PackedLinear``). ``decoding`` sets how a Vid2Robot policy turns its bin logits into actions
     (``v2r.actions.decode_logits``; None: the default, ``expectation``); a regression policy (BC-Z) has nothing to decode.
     The model is for inference only afterwards: do not train, move or save it."""
     from v2r.actions import resolve_decoding
@@ -52,8 +52,10 @@ def prepare_for_inference(
     if hasattr(model, "decoding"):
         model.decoding = decoding
     if precision == "auto":
+        from v2r.train import native_bf16
+
         width = getattr(model.config.model, "width", 0) if type(model).__name__ == "Vid2Robot" else 0
-        precision = "bf16" if width >= 384 else "fp32"
+        precision = "bf16" if width >= 384 and native_bf16(next(model.parameters()).device) else "fp32"
     model = model.eval().to(torch.bfloat16 if precision == "bf16" else torch.float32)
     if pack and precision == "bf16" and PackedLinear.available(model):
         for module in list(model.modules()):

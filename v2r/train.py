@@ -68,7 +68,7 @@ class TrainOptions:
     disable_losses: tuple[str, ...] = ()
     seed: int = 0
     init_vit: Path | None = None
-    precision: str = "bf16"  # bf16 autocast where the device supports it, else fp32
+    precision: str = "auto"  # auto | bf16 | fp32 (``resolve_precision``)
     device: str | None = None  # cpu | cuda; default cuda when available
     resume: bool = False
     log_every: int | None = None
@@ -205,10 +205,35 @@ def resolve_device(name: str | None, local_rank: int) -> torch.device:
     return torch.device(name)
 
 
+def native_bf16(device: torch.device) -> bool:
+    """Whether bf16 matrix products run in hardware on ``device``: a CUDA GPU with bf16, or a CPU with AMX or
+    AVX512-BF16. Elsewhere PyTorch emulates them: on a 2-core AVX2 EPYC a tiny training step took 15× as long in
+    bf16 as in fp32 (benchmarks/train_throughput.py), where AMX makes it faster."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        return any(getattr(torch.cpu, probe, lambda: False)() for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+    return False
+
+
+def resolve_precision(precision: str, device: torch.device, console: "Console | None" = None) -> str:
+    """``auto`` → bf16 where the device runs it natively (``native_bf16``), else fp32. An explicit bf16 is kept,
+    with a warning on ``console`` where it is emulated."""
+    if precision not in ("auto", "bf16", "fp32"):
+        raise UserError(f"--precision {precision!r}: choose auto, bf16 or fp32")
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    if precision == "bf16" and device.type != "meta" and not native_bf16(device) and console is not None:
+        console.print(f"[yellow]warning[/]: this {device.type} has no native bf16 (no AMX or AVX512-BF16): bf16 is emulated "
+                      "and far slower than fp32 here; --precision auto picks fp32")
+    return precision
+
+
 def autocast_context(device: torch.device, precision: str):
     """bf16 autocast where the device has it (CPUs with AMX run bf16 matmuls ~7× faster than fp32). On CPU,
     attention then takes the math kernel (``v2r.model.layers.attend``): measured on the tiny preset, 64 samples,
-    a step took 1.43 s in bf16 with the flash kernel, 0.88 s with the math kernel, 1.14 s in fp32."""
+    a step took 1.43 s in bf16 with the flash kernel, 0.88 s with the math kernel, 1.14 s in fp32 (AMX CPU).
+    ``precision`` is bf16 or fp32, as ``resolve_precision`` returns it."""
     if precision not in ("bf16", "fp32"):
         raise UserError(f"--precision {precision!r}: choose bf16 or fp32")
     if precision == "fp32" or device.type == "meta":
@@ -512,6 +537,7 @@ def train(
     console = console if console is not None else Console()
     if not dist_info.is_main:
         console = Console(quiet=True)
+    precision = resolve_precision(opts.precision, device, console)
     out = Path(opts.out)
     if opts.keep_checkpoints < 0:
         raise UserError(f"--keep-checkpoints must be ≥ 0 (0 keeps all), got {opts.keep_checkpoints}")
@@ -600,7 +626,7 @@ def train(
     if dist_info.is_main:
         console.print(
             f"training [b]{opts.policy}[/] ({config.preset}, {sum(p.numel() for p in model.parameters()) / 1e6:.2f}M parameters) "
-            f"on {device} ×{dist_info.world_size}, {opts.precision}; {n_train} training / {n_val} validation episodes, "
+            f"on {device} ×{dist_info.world_size}, {precision}; {n_train} training / {n_val} validation episodes, "
             f"pairs {train_loader.sampler.num_pairs}; losses {', '.join(config.losses.enabled)}"
         )
         stored = dataset.meta.get("image_size")
@@ -623,7 +649,7 @@ def train(
                 window_data += time.perf_counter() - t0
                 torch.manual_seed(step_seed(opts.seed, step, dist_info.rank))
                 lr = learning_rate(step, t)
-                metrics = train_step(net, optimizer, batch, lr=lr, grad_clip=t.grad_clip, device=device, precision=opts.precision)
+                metrics = train_step(net, optimizer, batch, lr=lr, grad_clip=t.grad_clip, device=device, precision=precision)
                 step += 1
                 window_steps += 1
                 progress.update(task, completed=step)
@@ -649,7 +675,7 @@ def train(
                     window_start, window_data, window_steps = time.perf_counter(), 0.0, 0
                 if val_loader is not None and (step % t.val_every == 0 or step == t.steps):
                     v0 = time.perf_counter()
-                    val = _all_reduce_mean(evaluate(net, val_loader, t.val_batches, device=device, precision=opts.precision), dist_info)
+                    val = _all_reduce_mean(evaluate(net, val_loader, t.val_batches, device=device, precision=precision), dist_info)
                     if log is not None:
                         log.write({"step": step, "split": "val", **val})
                     progress.console.print(f"step {step}: validation loss {val['loss']:.4f}, action accuracy {val.get('action_accuracy', float('nan')):.3f}")
