@@ -238,7 +238,7 @@ def autocast_context(device: torch.device, precision: str):
         raise UserError(f"--precision {precision!r}: choose bf16 or fp32")
     if precision == "fp32" or device.type == "meta":
         return nullcontext()
-    if device.type == "cuda" and not torch.cuda.is_bf16_supported():
+    if device.type == "cuda" and not native_bf16(device):
         return nullcontext()
     return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
 
