@@ -1,0 +1,137 @@
+"""Success against data and steps scaled together: the gain of each doubling, and two extrapolations of it.
+
+    python benchmarks/data_scaling.py \
+        --point 599:1800 examples/results/dev/data600_steps1800_state8_*.json \
+        --point 1195:3600:pre-k8 examples/results/dev/pretrained_state8_seed*.json \
+            examples/results/dev/shipped_vs_pretrain2400_seed*.json \
+        --point 2392:7200 examples/results/dev/data2400_steps7200_state8_*.json \
+        --target 0.6 --png examples/results/data_scaling.png
+
+Each ``--point EPISODES:STEPS[:MODEL]`` names a training run's episodes and steps, then its ``v2r eval``
+reports (``MODEL`` picks one checkpoint where a report holds several, by a part of its path, as in
+``paired_success.py``). Points that share a data size are replicates of one recipe and are averaged. It prints
+each point's success rate with its binomial standard error, then the gain between consecutive data sizes per
+doubling of the episodes, and extrapolates the last one two ways: held constant (a straight line in log data,
+the optimistic reading), and, where it shrank, shrinking by the same ratio at every further doubling (a curve
+that levels off). Both are extrapolations, not measurements: the points measure the curve only between them.
+Every point must have run on the same scenes, or the rates are not comparable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from paired_success import load_side
+
+
+def parse_point(tokens: list[str]) -> dict:
+    head, *paths = tokens
+    parts = head.split(":")
+    if len(parts) not in (2, 3) or not all(p.isdigit() for p in parts[:2]) or not paths:
+        raise SystemExit(f"--point {' '.join(tokens)}: expected EPISODES:STEPS[:MODEL] then report paths")
+    records = load_side([Path(p) for p in paths], parts[2] if len(parts) == 3 else "")
+    return {"episodes": int(parts[0]), "steps": int(parts[1]), "records": records,
+            "label": parts[2] if len(parts) == 3 else Path(paths[0]).name.split("_seed")[0]}
+
+
+def extrapolate(sizes: list[dict], target: float) -> dict:
+    """Per-doubling gains between consecutive sizes, and where the last one leads if held or if it keeps shrinking."""
+    gains = [(b["rate"] - a["rate"]) / math.log2(b["episodes"] / a["episodes"]) for a, b in zip(sizes, sizes[1:])]
+    last, out = sizes[-1], {"gains": gains}
+    g = gains[-1]
+    if g > 0:
+        out["constant_doublings"] = (target - last["rate"]) / g
+    if len(gains) >= 2 and 0 < g < gains[-2]:
+        ratio = g / gains[-2]
+        out["ratio"], out["ceiling"] = ratio, last["rate"] + g * ratio / (1 - ratio)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--point", nargs="+", action="append", required=True, metavar="EPISODES:STEPS[:MODEL] REPORT",
+                        help="one training run: its episodes and steps, then its eval reports")
+    parser.add_argument("--target", type=float, default=0.6, help="success rate to extrapolate to")
+    parser.add_argument("--png", type=Path, help="also plot the points, their error bars and the extrapolations here")
+    args = parser.parse_args()
+
+    points = sorted((parse_point(tokens) for tokens in args.point), key=lambda p: p["episodes"])
+    scenes = set(points[0]["records"])
+    for p in points[1:]:
+        if set(p["records"]) != scenes:
+            raise SystemExit(f"{p['label']}: its reports cover other scenes than {points[0]['label']}'s "
+                             f"({len(p['records'])} against {len(scenes)}); evaluate every point on the same ones")
+    print(f"{'episodes':>8s} {'steps':>6s} {'success':>12s} {'rate':>6s} {'± SE':>6s}  run")
+    for p in points:
+        n = len(p["records"])
+        wins = sum(r["success"] for r in p["records"].values())
+        p["rate"], p["se"] = wins / n, math.sqrt(wins / n * (1 - wins / n) / n)
+        print(f"{p['episodes']:8d} {p['steps']:6d} {wins:5d} of {n:4d} {p['rate']:6.1%} {p['se']:6.1%}  {p['label']}")
+    sizes = []
+    for episodes in sorted({p["episodes"] for p in points}):
+        same = [p for p in points if p["episodes"] == episodes]
+        sizes.append({"episodes": episodes, "steps": same[0]["steps"], "rate": sum(p["rate"] for p in same) / len(same)})
+    if len(sizes) < 2:
+        raise SystemExit("the gain per doubling needs points at two or more data sizes")
+    fit = extrapolate(sizes, args.target)
+    for a, b, g in zip(sizes, sizes[1:], fit["gains"]):
+        print(f"{a['episodes']:,} → {b['episodes']:,} episodes: {b['rate']:.1%} from {a['rate']:.1%}, "
+              f"{100 * g:+.1f} points per doubling")
+    last = sizes[-1]
+    print(f"extrapolations of the last gain, not measurements, to {args.target:.0%}:")
+    if "constant_doublings" in fit:
+        d = fit["constant_doublings"]
+        print(f"  held constant: {d:.1f} more doublings, about {last['episodes'] * 2 ** d:,.0f} episodes and "
+              f"{last['steps'] * 2 ** d:,.0f} steps ({2 ** d:.0f}× the largest point)")
+    else:
+        print("  held constant: the last doubling gained nothing, so no number of doublings reaches it")
+    if "ceiling" in fit:
+        reach = "reaching" if fit["ceiling"] >= args.target else "never reaching"
+        print(f"  shrinking by the last ratio ({fit['ratio']:.2f}× per doubling): levels off at {fit['ceiling']:.1%}, "
+              f"{reach} {args.target:.0%}")
+    if args.png:
+        plot(points, sizes, fit, args.target, args.png)
+        print(f"wrote {args.png}")
+
+
+def plot(points: list[dict], sizes: list[dict], fit: dict, target: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from v2r.plots import save_figure
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for p in points:
+        ax.errorbar(p["episodes"], 100 * p["rate"], yerr=100 * p["se"], fmt="o", color="C0", capsize=3)
+    for s in sizes:
+        ax.annotate(f"{s['steps']:,} steps", (s["episodes"], 100 * s["rate"]), textcoords="offset points",
+                    xytext=(6, -12), fontsize=8)
+    ax.plot([s["episodes"] for s in sizes], [100 * s["rate"] for s in sizes], color="C0", label="measured")
+    last, g = sizes[-1], fit["gains"][-1]
+    ahead = [i / 4 for i in range(4 * 6 + 1)]  # six doublings past the largest point
+    if g > 0:
+        ax.plot([last["episodes"] * 2 ** d for d in ahead], [100 * min(last["rate"] + g * d, 1.0) for d in ahead],
+                color="C1", linestyle=":", label="last gain held constant")
+    if "ratio" in fit:
+        r = fit["ratio"]  # the gain of the k-th doubling ahead is g·r^k, so after d doublings g·r·(1 − r^d)/(1 − r)
+        ax.plot([last["episodes"] * 2 ** d for d in ahead], [100 * (last["rate"] + g * r * (1 - r ** d) / (1 - r)) for d in ahead],
+                color="C2", linestyle="--", label=f"last gain shrinking {r:.2f}× per doubling")
+    ax.axhline(100 * target, color="C3", linestyle="-.", linewidth=1, label=f"target {target:.0%}")
+    ax.set_xscale("log", base=2)
+    ticks = [s["episodes"] for s in sizes] + [last["episodes"] * 2 ** d for d in (2, 4, 6)]
+    ax.set_xticks(ticks, [f"{t:,}" for t in ticks], fontsize=8)
+    ax.minorticks_off()
+    ax.set_xlabel("training episodes (steps scaled with them)")
+    ax.set_ylabel("success on the development scenes (%)")
+    ax.set_title("Vid2Robot tiny: success against data and steps")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    save_figure(fig, path)
+
+
+if __name__ == "__main__":
+    main()
