@@ -72,6 +72,8 @@ def main() -> None:
     sizes = []
     for episodes in sorted({p["episodes"] for p in points}):
         same = [p for p in points if p["episodes"] == episodes]
+        if len({p["steps"] for p in same}) > 1:
+            raise SystemExit(f"the points at {episodes} episodes trained for different steps: replicates must share both")
         sizes.append({"episodes": episodes, "steps": same[0]["steps"], "rate": sum(p["rate"] for p in same) / len(same)})
     if len(sizes) < 2:
         raise SystemExit("the gain per doubling needs points at two or more data sizes")
@@ -81,7 +83,9 @@ def main() -> None:
               f"{100 * g:+.1f} points per doubling")
     last = sizes[-1]
     print(f"extrapolations of the last gain, not measurements, to {args.target:.0%}:")
-    if "constant_doublings" in fit:
+    if last["rate"] >= args.target:
+        print(f"  none needed: the largest point is already at {last['rate']:.1%}")
+    elif "constant_doublings" in fit:
         d = fit["constant_doublings"]
         print(f"  held constant: {d:.1f} more doublings, about {last['episodes'] * 2 ** d:,.0f} episodes and "
               f"{last['steps'] * 2 ** d:,.0f} steps ({2 ** d:.0f}× the largest point)")

@@ -30,6 +30,8 @@ def test_gain_per_doubling_and_its_two_extrapolations(tmp_path):
     assert "held constant: 2.0 more doublings, about 1,600 episodes and 4,800 steps (4× the largest point)" in out.stdout
     assert "shrinking" not in out.stdout  # the gain did not shrink
     assert png.stat().st_size > 0
+    out = run("--point", "100:300", small, "--point", "400:1200", large, "--target", "0.3")
+    assert "none needed: the largest point is already at 40.0%" in out.stdout
 
 
 def test_shrinking_gains_level_off_and_replicates_are_averaged(tmp_path):
@@ -45,7 +47,7 @@ def test_shrinking_gains_level_off_and_replicates_are_averaged(tmp_path):
     assert "shrinking by the last ratio (0.50× per doubling): levels off at 50.0%, never reaching 60%" in out.stdout
 
 
-def test_refuses_points_on_other_scenes_or_at_one_size(tmp_path):
+def test_refuses_points_on_other_scenes_at_one_size_or_replicates_of_other_steps(tmp_path):
     a = report(tmp_path / "a.json", "runs/a/last", successes(4))
     fewer = report(tmp_path / "fewer.json", "runs/b/last", successes(4, n=10))
     out = run("--point", "100:300", a, "--point", "200:600", fewer)
@@ -53,5 +55,7 @@ def test_refuses_points_on_other_scenes_or_at_one_size(tmp_path):
     b = report(tmp_path / "b.json", "runs/b/last", successes(6))
     out = run("--point", "100:300", a, "--point", "100:300", b)
     assert out.returncode != 0 and "two or more data sizes" in out.stderr
+    out = run("--point", "100:300", a, "--point", "100:600", b, "--point", "200:600", b)
+    assert out.returncode != 0 and "replicates must share both" in out.stderr
     out = run("--point", "100", a)
     assert out.returncode != 0 and "EPISODES:STEPS[:MODEL]" in out.stderr
