@@ -95,6 +95,8 @@ def main() -> None:
         reach = "reaching" if fit["ceiling"] >= args.target else "never reaching"
         print(f"  shrinking by the last ratio ({fit['ratio']:.2f}× per doubling): levels off at {fit['ceiling']:.1%}, "
               f"{reach} {args.target:.0%}")
+    elif len(fit["gains"]) >= 2 and fit["gains"][-1] >= fit["gains"][-2]:
+        print("  shrinking: none, the last doubling gained at least as much as the one before")
     if args.png:
         plot(points, sizes, fit, args.target, args.png)
         print(f"wrote {args.png}")
@@ -116,7 +118,9 @@ def plot(points: list[dict], sizes: list[dict], fit: dict, target: float, path: 
                     xytext=(6, -12), fontsize=8)
     ax.plot([s["episodes"] for s in sizes], [100 * s["rate"] for s in sizes], color="C0", label="measured")
     last, g = sizes[-1], fit["gains"][-1]
-    ahead = [i / 4 for i in range(4 * 6 + 1)]  # six doublings past the largest point
+    # up to one doubling past where the constant reading crosses the target, six at most
+    span = min(6, math.ceil(fit.get("constant_doublings", 5)) + 1)
+    ahead = [i / 4 for i in range(4 * span + 1)]
     if g > 0:
         ax.plot([last["episodes"] * 2 ** d for d in ahead], [100 * min(last["rate"] + g * d, 1.0) for d in ahead],
                 color="C1", linestyle=":", label="last gain held constant")
@@ -126,7 +130,7 @@ def plot(points: list[dict], sizes: list[dict], fit: dict, target: float, path: 
                 color="C2", linestyle="--", label=f"last gain shrinking {r:.2f}× per doubling")
     ax.axhline(100 * target, color="C3", linestyle="-.", linewidth=1, label=f"target {target:.0%}")
     ax.set_xscale("log", base=2)
-    ticks = [s["episodes"] for s in sizes] + [last["episodes"] * 2 ** d for d in (2, 4, 6)]
+    ticks = [s["episodes"] for s in sizes] + [last["episodes"] * 2 ** d for d in range(2, span + 1, 2)]
     ax.set_xticks(ticks, [f"{t:,}" for t in ticks], fontsize=8)
     ax.minorticks_off()
     ax.set_xlabel("training episodes (steps scaled with them)")

@@ -28,7 +28,8 @@ def test_gain_per_doubling_and_its_two_extrapolations(tmp_path):
     assert "     100    300     4 of   20  20.0%   8.9%  small.json" in out.stdout
     assert "200 → 400 episodes: 40.0% from 30.0%, +10.0 points per doubling" in out.stdout
     assert "held constant: 2.0 more doublings, about 1,600 episodes and 4,800 steps (4× the largest point)" in out.stdout
-    assert "shrinking" not in out.stdout  # the gain did not shrink
+    assert "shrinking: none, the last doubling gained at least as much as the one before" in out.stdout
+    assert "levels off" not in out.stdout
     assert png.stat().st_size > 0
     out = run("--point", "100:300", small, "--point", "400:1200", large, "--target", "0.3")
     assert "none needed: the largest point is already at 40.0%" in out.stdout
