@@ -5,6 +5,7 @@
         --point 1195:3600:pre-k8 examples/results/dev/pretrained_state8_seed*.json \
             examples/results/dev/shipped_vs_pretrain2400_seed*.json \
         --point 2392:7200 examples/results/dev/data2400_steps7200_state8_*.json \
+        --point 4783:14400 examples/results/dev/data4800_steps14400_state8_*.json \
         --target 0.6 --png examples/results/data_scaling.png
 
 Each ``--point EPISODES:STEPS[:MODEL]`` names a training run's episodes and steps, then its ``v2r eval``
@@ -13,8 +14,8 @@ reports (``MODEL`` picks one checkpoint where a report holds several, by a part 
 each point's success rate with its binomial standard error, then the gain between consecutive data sizes per
 doubling of the episodes, and extrapolates the last one two ways: held constant (a straight line in log data,
 the optimistic reading), and, where it shrank, shrinking by the same ratio at every further doubling (a curve
-that levels off). Both are extrapolations, not measurements: the points measure the curve only between them.
-Every point must have run on the same scenes, or the rates are not comparable.
+that levels off; where it did not shrink, it says so). Both are extrapolations, not measurements: the points
+measure the curve only between them. Every point must have run on the same scenes, or the rates are not comparable.
 """
 
 from __future__ import annotations
@@ -119,7 +120,7 @@ def plot(points: list[dict], sizes: list[dict], fit: dict, target: float, path: 
     ax.plot([s["episodes"] for s in sizes], [100 * s["rate"] for s in sizes], color="C0", label="measured")
     last, g = sizes[-1], fit["gains"][-1]
     # up to one doubling past where the constant reading crosses the target, six at most
-    span = min(6, math.ceil(fit.get("constant_doublings", 5)) + 1)
+    span = max(1, min(6, math.ceil(fit.get("constant_doublings", 5)) + 1))
     ahead = [i / 4 for i in range(4 * span + 1)]
     if g > 0:
         ax.plot([last["episodes"] * 2 ** d for d in ahead], [100 * min(last["rate"] + g * d, 1.0) for d in ahead],
