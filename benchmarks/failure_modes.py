@@ -1,6 +1,6 @@
 """Where a checkpoint's rollouts fail: short of the object, at the grasp, or after it; and on which object.
 
-    python benchmarks/failure_modes.py examples/results/dev/vid2robot-tiny_seed*.json
+    python benchmarks/failure_modes.py examples/results/dev/data4800_steps14400_state8_seed{8,9,10}.json
 
 Reads ``v2r eval`` reports (any number; ``--model`` picks one checkpoint by a part of its path) whose records
 carry ``first_held`` and ``closest_m`` (reports from before those fields existed are refused). Per task it

@@ -1,7 +1,7 @@
 """Is a Vid2Robot checkpoint's motion the right size? Its rollouts with every decoded motion scaled by a gain.
 
     python benchmarks/motion_gain.py checkpoints/vid2robot-tiny --gain 1.3 --seed 8 9 10 --out runs/gain1.3
-    python benchmarks/paired_success.py --a examples/results/dev/vid2robot-tiny_seed*.json --b runs/gain1.3/*.json
+    python benchmarks/paired_success.py --a examples/results/dev/data4800_steps14400_state8_seed{8,9,10}.json --b runs/gain1.3/*.json
 
 Runs ``v2r eval``'s paper9 trials (the same scenes, prompts and records) with the position and rotation deltas
 of every decoded action multiplied by ``--gain`` (the mode and the gripper as decoded), and writes one report

@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 import torch
 from typer.testing import CliRunner
 
@@ -136,6 +137,13 @@ def test_v2r_train_takes_policy_bcz(tmp_path):
     result = train(TrainOptions(data=data, out=tmp_path / "run", config=config, policy="bcz", steps=2, seed=0), Console(quiet=True))
     model, _, _, meta = load_checkpoint(tmp_path / "run" / "checkpoints" / "last")
     assert result.status == "finished" and isinstance(model, BCZ) and meta["policy"] == "bcz"
+    # --resume alone goes on training the run's own policy; naming another one is refused
+    from v2r.errors import UserError
+
+    resumed = train(TrainOptions(data=data, out=tmp_path / "run", config=config, steps=3, resume=True, seed=0), Console(quiet=True))
+    assert resumed.step == 3 and json.loads((resumed.checkpoint / "config.json").read_text())["policy"] == "bcz"
+    with pytest.raises(UserError, match="'bcz' policy, not 'vid2robot'"):
+        train(TrainOptions(data=data, out=tmp_path / "run", config=config, policy="vid2robot", steps=4, resume=True, seed=0), Console(quiet=True))
 
 
 def test_bcz_trains_with_its_published_schedule_unless_told_otherwise():

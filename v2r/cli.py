@@ -157,7 +157,7 @@ def train(
     data: Path = typer.Option(..., "--data", help="Dataset directory written by `v2r collect`."),
     out: Path = typer.Option(..., "--out", help="Run directory: metrics.jsonl and checkpoints/."),
     preset: Optional[str] = typer.Option(None, help="Model preset: tiny (CPU) or paper (the paper's sizes, for GPUs) (default: tiny, or the checkpoint's with --resume)."),
-    policy: str = typer.Option("vid2robot", help="Policy to train."),
+    policy: Optional[str] = typer.Option(None, help="Policy to train: vid2robot or bcz (default: vid2robot, or the checkpoint's with --resume)."),
     steps: Optional[int] = typer.Option(None, help="Optimizer steps (default: the preset's)."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Samples per step over all processes (default: the preset's)."),
     lr: Optional[float] = typer.Option(None, help="Peak learning rate after warmup (default: the preset's; BC-Z: its published constant rate)."),

@@ -60,7 +60,7 @@ class TrainOptions:
     out: Path
     preset: str | None = None  # tiny when not given
     config: Config | None = None  # a whole config instead of a preset (tests, sweeps)
-    policy: str = "vid2robot"
+    policy: str | None = None  # vid2robot when not given
     steps: int | None = None
     batch_size: int | None = None
     lr: float | None = None
@@ -563,8 +563,9 @@ def train(
             raise UserError(f"{latest}: trained with other action ranges than {opts.data}")
         if extra.get("data", {}).get("fingerprint") != fingerprint:
             raise UserError(f"{latest}: trained on another dataset than {opts.data} (fingerprint differs)")
-        if extra.get("policy") != opts.policy:
-            raise UserError(f"{latest}: a {extra.get('policy')!r} policy, not {opts.policy!r}")
+        policy = extra.get("policy", "vid2robot")
+        if opts.policy is not None and opts.policy != policy:
+            raise UserError(f"{latest}: a {policy!r} policy, not {opts.policy!r}; resume with --policy {policy} or leave it out")
         start = int(trainer_state["step"])
         if trainer_state.get("seed") != opts.seed:
             raise UserError(f"{latest}: trained with --seed {trainer_state.get('seed')}, not {opts.seed}")
@@ -574,11 +575,12 @@ def train(
         console.print(f"resuming [b]{out}[/] from {latest.name}")
     else:
         config = requested_config(opts)
+        policy = opts.policy or "vid2robot"
         torch.manual_seed(opts.seed)  # the same initial weights on every rank
-        model = build_policy(opts.policy, config, action_space)
+        model = build_policy(policy, config, action_space)
         if opts.init_vit is not None:
             if not hasattr(model, "image_encoder"):
-                raise UserError(f"--init-vit: the {opts.policy} policy has no ViT image encoder")
+                raise UserError(f"--init-vit: the {policy} policy has no ViT image encoder")
             from v2r.model.vit import load_vit_weights
 
             load_vit_weights(model.image_encoder, opts.init_vit)
@@ -625,7 +627,7 @@ def train(
 
     if dist_info.is_main:
         console.print(
-            f"training [b]{opts.policy}[/] ({config.preset}, {sum(p.numel() for p in model.parameters()) / 1e6:.2f}M parameters) "
+            f"training [b]{policy}[/] ({config.preset}, {sum(p.numel() for p in model.parameters()) / 1e6:.2f}M parameters) "
             f"on {device} ×{dist_info.world_size}, {precision}; {n_train} training / {n_val} validation episodes, "
             f"pairs {train_loader.sampler.num_pairs}; losses {', '.join(config.losses.enabled)}"
         )
