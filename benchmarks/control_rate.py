@@ -1,6 +1,6 @@
 """Control steps per second at batch 1: `tiny` and `paper`, cached vs uncached, fp32 vs bf16, in one run.
 
-    python benchmarks/control_rate.py [--steps 20] [--paper-steps 3] [--rounds 3] [--skip-paper]
+    python benchmarks/control_rate.py [--steps 20] [--paper-steps 3] [--rounds 3] [--skip-paper] [--variants fp32]
 
 Cached: the prompt is encoded once per episode and each step encodes only the newest camera frame (the others'
 tokens are in a ring buffer) — `Vid2Robot.act`. Uncached: every step encodes the prompt and all k state
@@ -50,11 +50,17 @@ def main() -> None:
     p.add_argument("--paper-steps", type=int, default=3)
     p.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the cached step; the median is shown")
     p.add_argument("--skip-paper", action="store_true")
+    p.add_argument("--variants", default="fp32,bf16,bf16+pack",
+                   help="which of fp32, bf16, bf16+pack to run (on a CPU that emulates bf16, `paper`'s bf16 rows take many minutes)")
     args = p.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; control steps/s at batch 1")
     print(f"{'preset':7} {'precision':9} {'uncached':>9} {'cached':>9} {'cached/uncached':>16}  cached per round")
     presets = [("tiny", args.steps)] + ([] if args.skip_paper else [("paper", args.paper_steps)])
-    variants = (("fp32", "fp32", False), ("bf16", "bf16", False), ("bf16+pack", "bf16", True))
+    known = {"fp32": ("fp32", False), "bf16": ("bf16", False), "bf16+pack": ("bf16", True)}
+    asked = [v.strip() for v in args.variants.split(",") if v.strip()]
+    if not asked or set(asked) - set(known):
+        p.error(f"--variants takes some of {', '.join(known)}, got {args.variants!r}")
+    variants = [(label, *known[label]) for label in asked]
     for preset, steps in presets:
         torch.manual_seed(0)
         model = Vid2Robot(get_preset(preset), ActionSpace())
@@ -70,7 +76,10 @@ def main() -> None:
         for label in models:
             per_round = " ".join(f"{r:.2f}" for r in rounds[label])
             print(f"{preset:7} {label:9} {uncached[label]:9.2f} {cached[label]:9.2f} {cached[label] / uncached[label]:15.1f}x  {per_round}", flush=True)
-        print(f"{preset:7} cached bf16/fp32: {cached['bf16'] / cached['fp32']:.2f}x, packed/unpacked bf16: {cached['bf16+pack'] / cached['bf16']:.2f}x")
+        ratios = [(f"cached bf16/fp32: {cached['bf16'] / cached['fp32']:.2f}x") if {"bf16", "fp32"} <= set(cached) else "",
+                  (f"packed/unpacked bf16: {cached['bf16+pack'] / cached['bf16']:.2f}x") if {"bf16+pack", "bf16"} <= set(cached) else ""]
+        if any(ratios):
+            print(f"{preset:7} " + ", ".join(r for r in ratios if r))
 
 
 if __name__ == "__main__":
