@@ -56,15 +56,14 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; control steps/s at batch 1")
     print(f"{'preset':7} {'precision':9} {'uncached':>9} {'cached':>9} {'cached/uncached':>16}  cached per round")
     presets = [("tiny", args.steps)] + ([] if args.skip_paper else [("paper", args.paper_steps)])
-    known = {"fp32": ("fp32", False), "bf16": ("bf16", False), "bf16+pack": ("bf16", True)}
-    asked = [v.strip() for v in args.variants.split(",") if v.strip()]
-    if not asked or set(asked) - set(known):
+    known = {"fp32": ("fp32", False), "bf16": ("bf16", False), "bf16+pack": ("bf16", True)}  # label: precision, pack
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    if not variants or set(variants) - known.keys():
         p.error(f"--variants takes some of {', '.join(known)}, got {args.variants!r}")
-    variants = [(label, *known[label]) for label in asked]
     for preset, steps in presets:
         torch.manual_seed(0)
         model = Vid2Robot(get_preset(preset), ActionSpace())
-        models = {label: prepare_for_inference(copy.deepcopy(model), precision, pack=pack)[0] for label, precision, pack in variants}
+        models = {label: prepare_for_inference(copy.deepcopy(model), known[label][0], pack=known[label][1])[0] for label in variants}
         del model
         uncached = {label: steps_per_second(m, cached=False, steps=steps) for label, m in models.items()}
         # one machine's speed drifts by ±20% within minutes: interleave the variants and take medians
@@ -76,10 +75,13 @@ def main() -> None:
         for label in models:
             per_round = " ".join(f"{r:.2f}" for r in rounds[label])
             print(f"{preset:7} {label:9} {uncached[label]:9.2f} {cached[label]:9.2f} {cached[label] / uncached[label]:15.1f}x  {per_round}", flush=True)
-        ratios = [(f"cached bf16/fp32: {cached['bf16'] / cached['fp32']:.2f}x") if {"bf16", "fp32"} <= set(cached) else "",
-                  (f"packed/unpacked bf16: {cached['bf16+pack'] / cached['bf16']:.2f}x") if {"bf16+pack", "bf16"} <= set(cached) else ""]
-        if any(ratios):
-            print(f"{preset:7} " + ", ".join(r for r in ratios if r))
+        ratios = []
+        if {"bf16", "fp32"} <= cached.keys():
+            ratios.append(f"cached bf16/fp32: {cached['bf16'] / cached['fp32']:.2f}x")
+        if {"bf16+pack", "bf16"} <= cached.keys():
+            ratios.append(f"packed/unpacked bf16: {cached['bf16+pack'] / cached['bf16']:.2f}x")
+        if ratios:
+            print(f"{preset:7} " + ", ".join(ratios))
 
 
 if __name__ == "__main__":
