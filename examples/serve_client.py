@@ -15,7 +15,7 @@ import argparse
 import numpy as np
 
 from v2r.actions import Mode
-from v2r.data.video import read_video
+from v2r.data.prompt import load_prompt
 from v2r.serve import PolicyClient
 from v2r.sim.env import Env
 
@@ -43,7 +43,7 @@ def drive(client: PolicyClient, env: Env, prompt_video: np.ndarray, max_steps: i
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--prompt", required=True, help="prompt video file")
+    p.add_argument("--prompt", required=True, help="prompt video file (or a clip from `v2r record`)")
     p.add_argument("--task", default=None)
     p.add_argument("--scene-seed", type=int, default=0)
     p.add_argument("--host", default="127.0.0.1")
@@ -51,9 +51,11 @@ def main() -> None:
     p.add_argument("--max-steps", type=int, default=120)
     p.add_argument("--image-size", type=int, default=128, help="camera resolution (the server resizes to the model's)")
     args = p.parse_args()
-    prompt, _ = read_video(args.prompt)
     with PolicyClient(args.host, args.port) as client, Env(args.task, args.scene_seed, args.image_size) as env:
-        print(f"server: {client.metadata['policy']} ({client.metadata['preset']}), image {client.metadata['image_size']} px")
+        meta = client.metadata
+        print(f"server: {meta['policy']} ({meta['preset']}), image {meta['image_size']} px")
+        # sampled here, as the server would, so that a long full-HD phone video is a small message
+        prompt = load_prompt(args.prompt, n=meta["prompt_frames"], size=meta["image_size"])
         print(drive(client, env, prompt, args.max_steps))
 
 

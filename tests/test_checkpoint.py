@@ -1,4 +1,5 @@
 import json
+import re
 
 import pytest
 import torch
@@ -35,6 +36,29 @@ def test_overwrite_keeps_other_files(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["ckpt"]  # no temporary leftovers
 
 
+def test_a_failed_overwrite_keeps_the_old_checkpoint_whole(tmp_path, monkeypatch):
+    import v2r.checkpoint
+
+    model = Vid2Robot(MICRO, ActionSpace())
+    path = tmp_path / "ckpt"
+    save_checkpoint(path, model, MICRO, ActionSpace(), extra={"step": 1})
+    (path / "trainer.json").write_text('{"step": 1}')
+    real_rename = v2r.checkpoint.os.rename
+
+    def rename(src, dst):  # the swap of the new directory into place fails (a full disk, a crash)
+        if ".tmp" in str(src):
+            raise OSError(28, "No space left on device")
+        real_rename(src, dst)
+
+    monkeypatch.setattr(v2r.checkpoint.os, "rename", rename)
+    with pytest.raises(OSError):
+        save_checkpoint(path, model, MICRO, ActionSpace(), extra={"step": 2})
+    monkeypatch.undo()
+    assert json.loads((path / "trainer.json").read_text()) == {"step": 1}
+    assert load_checkpoint(path)[3]["step"] == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt"]
+
+
 def test_bf16_weights_load_back_as_float32(tmp_path):
     model = Vid2Robot(MICRO, ActionSpace())
     save_checkpoint(tmp_path / "c", model, MICRO, ActionSpace(), dtype=torch.bfloat16)
@@ -67,6 +91,30 @@ def test_not_a_checkpoint(tmp_path):
     (tmp_path / "empty" / "config.json").write_text("{not json")
     with pytest.raises(CheckpointError, match="malformed JSON"):
         load_checkpoint(tmp_path / "empty")
+    (tmp_path / "empty" / "config.json").write_bytes(b"\xff\xfe{}")
+    with pytest.raises(CheckpointError, match="malformed JSON"):
+        load_checkpoint(tmp_path / "empty")
+    (tmp_path / "empty" / "config.json").write_text("[]")
+    with pytest.raises(CheckpointError, match="expected an object"):
+        load_checkpoint(tmp_path / "empty")
+    with pytest.raises(CheckpointError, match="a file; pass the checkpoint directory"):
+        load_checkpoint(tmp_path / "empty" / "model.safetensors")
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: m.update(config=5), "is not an object"),
+    (lambda m: m["config"].update(model=[]), "ModelConfig: [] is not an object"),
+    (lambda m: m["config"]["model"].update(width="wide"), "ModelConfig.width = 'wide', expected int"),
+    (lambda m: m["config"]["model"].update(width=True), "expected int"),
+    (lambda m: m.update(action_space=None), "bad config"),
+])
+def test_a_hand_edited_config_is_a_clear_error(tmp_path, edit, message):
+    save_checkpoint(tmp_path / "c", Vid2Robot(MICRO, ActionSpace()), MICRO, ActionSpace())
+    meta = json.loads((tmp_path / "c" / "config.json").read_text())
+    edit(meta)
+    (tmp_path / "c" / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=re.escape(message)):
+        load_checkpoint(tmp_path / "c")
 
 
 def timm_like_state(vit: ViT, grid: int) -> dict[str, torch.Tensor]:

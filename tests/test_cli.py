@@ -30,3 +30,10 @@ def test_info_table_and_unknown_preset():
     assert result.exit_code == 0 and "state_prompt_encoder" in result.output and "fewer" in result.output
     result = runner.invoke(app, ["info", "--preset", "huge"])
     assert result.exit_code == 2 and "unknown preset 'huge'" in result.output
+
+
+def test_step_limits_below_one_are_refused(tmp_path):
+    for command in (["rollout", "--prompt", "blank"], ["eval"]):
+        result = runner.invoke(app, [*command, "--max-steps", "0", "--out", str(tmp_path / "out")])
+        assert result.exit_code == 2 and "--max-steps" in result.output, result.output
+    assert not (tmp_path / "out").exists()

@@ -153,6 +153,21 @@ def test_trim_outside_the_video(tmp_path):
         assert result.exit_code == 2 and message in result.output, result.output
 
 
+def test_paths_with_brackets_are_named_whole(tmp_path):
+    for name in ("demo [abc123].mp4", "a[/b].mp4"):  # yt-dlp names files "Title [id].mp4"; Rich would read tags
+        result = runner.invoke(app, ["record", str(tmp_path / name), "-o", str(tmp_path / "c.safetensors")])
+        assert result.exit_code == 2 and f"{name}: no such file" in result.output.replace("\n", ""), result.output
+
+
+def test_trim_decodes_no_further_than_its_end(tmp_path):
+    from v2r.data.prompt import decode_frames
+
+    video = encode(tmp_path / "v.mp4", frames_with_clock(), CODECS["h264.mp4"])
+    whole = decode_frames(video, 32)[2]
+    trimmed = decode_frames(video, 32, end=0.5)[2]
+    assert trimmed["decoded_frames"] < whole["decoded_frames"] / 2 and trimmed["duration"] is None
+
+
 def test_bad_arguments(tmp_path):
     result = runner.invoke(app, ["record", "x.mp4", "-o", str(tmp_path / "c.mp4")])
     assert result.exit_code == 2 and "is a .safetensors file" in result.output
@@ -160,6 +175,14 @@ def test_bad_arguments(tmp_path):
     assert result.exit_code == 2 and "either a video file or --camera" in result.output
     result = runner.invoke(app, ["record", "--camera", "97", "--seconds", "0.1", "-o", str(tmp_path / "c.safetensors")])
     assert result.exit_code == 2 and "camera 97" in result.output
+    result = runner.invoke(app, ["record", "--camera", "0", "--start", "1", "-o", str(tmp_path / "c.safetensors")])
+    assert result.exit_code == 2 and "with --camera, use --seconds" in result.output
+    video = encode(tmp_path / "v.mp4", frames_with_clock(), CODECS["h264.mp4"])
+    result = runner.invoke(app, ["record", str(video), "--frames", "0", "-o", str(tmp_path / "c.safetensors")])
+    assert result.exit_code == 2 and "--frames 0: a prompt needs at least 2 frames" in result.output
+    result = runner.invoke(app, ["record", str(video), "--image-size", "0", "-o", str(tmp_path / "c.safetensors")])
+    assert result.exit_code == 2 and "--image-size" in result.output
+    assert not (tmp_path / "c.safetensors").exists()
 
 
 def test_load_prompt_from_clip_video_and_blank(tmp_path):

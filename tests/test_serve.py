@@ -185,10 +185,15 @@ def test_v2r_serve_command_end_to_end(tmp_path, model):
         with PolicyClient(port=port) as client:
             prompt, frames = video(30), video(31, t=2)
             bins = [client.infer({"image": f, **({"prompt": prompt} if i == 0 else {})})["bins"] for i, f in enumerate(frames)]
+            # a key that is Rich markup goes into the server's log: it must come back as an error, not end the connection
+            with pytest.raises(RuntimeError, match=re.escape("unknown keys ['[/]']")):
+                client.infer({"image": frames[0], "[/]": 1})
+            assert client.infer({"image": frames[0]})["step"] == 2
         assert all(np.array_equal(a, b) for a, b in zip(bins, direct_actions(model, prompt, frames)))
     finally:
         proc.terminate()
-        proc.wait(10)
+        log = proc.communicate(timeout=10)[0]
+    assert f"listening on ws://127.0.0.1:{port}" in log and "bad request" in log and "Traceback" not in log, log
 
 
 def test_example_client_drives_a_pybullet_rollout(server):
@@ -215,3 +220,35 @@ def test_serves_a_bcz_policy():
         replies = [client.infer({"prompt": prompt, "image": frames[0]})] + [client.infer({"image": f}) for f in frames[1:]]
     for reply, expected in zip(replies, direct_actions(bcz, prompt, frames)):
         assert np.array_equal(reply["bins"], expected) and reply["terminate"] is False  # BC-Z never terminates
+
+
+def test_serve_command_rejects_a_bad_device_or_port(tmp_path):
+    from typer.testing import CliRunner
+
+    from v2r.cli import app
+
+    for args, message in ((["--device", "tpu"], "choose cpu or cuda"), (["--port", "70000"], "65535")):
+        result = CliRunner().invoke(app, ["serve", "--checkpoint", str(tmp_path / "none"), *args])
+        assert result.exit_code == 2 and message in result.output, result.output
+
+
+def test_server_thread_reports_a_port_in_use(model):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        with pytest.raises(OSError):
+            with ServerThread(PolicyRunner(model), port=taken.getsockname()[1]):
+                pass
+
+
+def test_client_refuses_a_request_the_server_would_drop(server, monkeypatch):
+    import v2r.serve
+
+    with PolicyClient(port=server.port) as client:
+        monkeypatch.setattr(v2r.serve, "MAX_MESSAGE_BYTES", 10_000)
+        with pytest.raises(ValueError, match="the server takes at most"):
+            client.infer({"prompt": video(5), "image": video(6, t=1)[0]})
+        monkeypatch.undo()
+        assert client.infer({"prompt": video(5), "image": video(6, t=1)[0]})["step"] == 0

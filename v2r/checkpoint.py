@@ -82,10 +82,14 @@ def save_checkpoint(
         if path.exists():
             for f in path.iterdir():  # keep e.g. trainer state written beside the model
                 if not (tmp / f.name).exists():
-                    os.replace(f, tmp / f.name)
+                    _link(f, tmp / f.name)  # linked, not moved: until the swap below the old directory is whole
             old = path.with_name(f".{path.name}.old{os.getpid()}")
             os.rename(path, old)
-            os.rename(tmp, path)
+            try:
+                os.rename(tmp, path)
+            except OSError:
+                os.rename(old, path)
+                raise
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.rename(tmp, path)
@@ -94,9 +98,22 @@ def save_checkpoint(
     return path
 
 
+def _link(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+    """Hard-link a file, or copy it where the filesystem has no links; a directory is linked file by file."""
+    if os.path.isdir(src):
+        shutil.copytree(src, dst, copy_function=_link)
+        return
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
 def read_checkpoint_meta(path: str | os.PathLike) -> dict:
     path = Path(path)
     cfg_file = path / "config.json"
+    if path.is_file():
+        raise CheckpointError(f"{path}: a file; pass the checkpoint directory that holds model.safetensors and config.json")
     if not path.is_dir():
         hint = " (the shipped checkpoint is missing: train one with `v2r train` or pass --checkpoint)" if path == DEFAULT_CHECKPOINT else ""
         raise CheckpointError(f"{path}: no such checkpoint directory{hint}")
@@ -104,8 +121,10 @@ def read_checkpoint_meta(path: str | os.PathLike) -> dict:
         raise CheckpointError(f"{path}: not a v2r checkpoint (needs model.safetensors and config.json)")
     try:
         meta = json.loads(cfg_file.read_text())
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CheckpointError(f"{cfg_file}: malformed JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{cfg_file}: a JSON {type(meta).__name__}, expected an object")
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{cfg_file}: format {meta.get('format')!r}, expected {FORMAT!r}")
     return meta
@@ -121,7 +140,7 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
     try:
         config = Config.from_dict(meta.pop("config"))
         action_space = ActionSpace.from_dict(meta.pop("action_space"))
-    except (KeyError, TypeError, ValueError) as e:
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise CheckpointError(f"{path / 'config.json'}: bad config ({e})") from None
     model = build_policy(meta.get("policy", "vid2robot"), config, action_space)
     try:

@@ -12,6 +12,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 app = typer.Typer(
     help="Vid2Robot: a robot policy that watches a prompt video of a task and does the same task.",
@@ -42,7 +43,7 @@ def user_errors(fn):
         try:
             return fn(*args, **kwargs)
         except UserError as e:
-            err_console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+            err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)  # messages hold paths: "[x]" in one is text
             raise typer.Exit(code=2)
 
     return wrapper
@@ -124,10 +125,10 @@ def collect(
                                   stop_when_done=stop_when_done, retry=retry, progress=on_episode)
         except KeyboardInterrupt:
             bar.stop()
-            err_console.print(f"[yellow]interrupted[/]: {out} is a valid partial dataset; rerun the same command to finish it")
+            err_console.print(f"[yellow]interrupted[/]: {escape(str(out))} is a valid partial dataset; rerun the same command to finish it")
             raise typer.Exit(code=130)
 
-    table = Table(title=f"{out}  ({suite}, {embodiment})")
+    table = Table(title=escape(f"{out}  ({suite}, {embodiment})"))
     for col in ("task", "embodiment", "episodes", "failed", "success", "frames", "worker s"):
         table.add_column(col, justify="left" if col in ("task", "embodiment") else "right")
     tot_ok = tot_fail = tot_frames = 0
@@ -148,7 +149,7 @@ def collect(
     console.print(f"this run: {summary['episodes_run']} episodes, {summary['frames_run']} frames in "
                   f"{summary['seconds']:.1f} s = {summary['episodes_per_min']:.1f} episodes/min")
     if preview:
-        console.print(f"preview: {write_preview(out)}")
+        console.print(f"preview: {write_preview(out)}", markup=False)
 
 
 @app.command()
@@ -258,7 +259,7 @@ def record(
     seconds: float = typer.Option(10.0, help="With --camera: how long to record (Ctrl-C stops early)."),
     preset: str = typer.Option("tiny", help="Take the frame count and image size from this model preset."),
     frames: Optional[int] = typer.Option(None, help="Frames in the clip (default: the preset's prompt frames)."),
-    image_size: Optional[int] = typer.Option(None, help="Side of the square frames (default: the preset's)."),
+    image_size: Optional[int] = typer.Option(None, min=1, help="Side of the square frames (default: the preset's)."),
 ) -> None:
     """Turn a phone/webcam video of a person doing a task into a prompt clip.
 
@@ -281,8 +282,11 @@ def record(
         raise UserError(f"{output}: a prompt clip is a {CLIP_SUFFIX} file")
     if (input is None) == (camera is None):
         raise UserError("give either a video file or --camera N")
+    if camera is not None and (start is not None or end is not None):
+        raise UserError("--start/--end trim a video file; with --camera, use --seconds")
     m = get_preset(preset).model
-    n, size = frames or m.prompt_frames, image_size or m.image_size
+    n = frames if frames is not None else m.prompt_frames
+    size = image_size if image_size is not None else m.image_size
     if n < 2:
         raise UserError(f"--frames {n}: a prompt needs at least 2 frames (first and last)")
     if camera is not None:
@@ -290,12 +294,12 @@ def record(
             video, times, info = capture_camera(camera, seconds, size, on_frame=lambda k, t: status.update(f"camera {camera}: {k} frames, {t:.1f} s"))
         clip = clip_from_frames(video, times, n=n, meta=info)
     else:
-        with console.status(f"decoding {input}"):
+        with console.status(escape(f"decoding {input}")):
             clip = clip_from_video(input, n=n, size=size, start=start, end=end)
+    write_clip(output, clip)
     sheet = output.with_suffix(".png")
     contact_sheet(clip.frames, sheet, labels=[f"{t:.2f}s" for t in clip.times], scale=max(1, 96 // size))
-    write_clip(output, clip)
-    console.print(f"wrote {output} ({n} frames of {size}×{size}, {clip.times[0]:.2f}–{clip.times[-1]:.2f} s) and {sheet}")
+    console.print(f"wrote {output} ({n} frames of {size}×{size}, {clip.times[0]:.2f}–{clip.times[-1]:.2f} s) and {sheet}", markup=False)
 
 
 @app.command()
@@ -305,7 +309,7 @@ def rollout(
     checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint directory (default: the shipped Vid2Robot)."),
     task: Optional[str] = typer.Option(None, help="Build this task's scene and judge success (default: a scene with every main object)."),
     scene_seed: int = typer.Option(0, help="Scene seed: layout, distractors, colours, light, camera jitter."),
-    max_steps: int = typer.Option(120, help="Control steps in all (5 Hz by default)."),
+    max_steps: int = typer.Option(120, min=1, help="Control steps in all (5 Hz by default)."),
     out: Path = typer.Option(Path("out/rollout"), help="Directory for rollout.mp4 and result.json."),
     precision: str = typer.Option("auto", help="auto (measured best per model width), fp32 or bf16."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
@@ -337,7 +341,7 @@ def rollout(
     model, precision = prepare_for_inference(model, precision, decoding=decoding)
     data = meta.get("data", {})
     render_size, control_hz = int(data.get("image_size", 128)), float(data.get("control_hz", 5.0))
-    with Env(task, scene_seed, render_size, control_hz=control_hz) as env, console.status(f"rolling out {path.name} on {task or 'all objects'}"):
+    with Env(task, scene_seed, render_size, control_hz=control_hz) as env, console.status(escape(f"rolling out {path.name} on {task or 'all objects'}")):
         result = run_rollout(model, env, prompts, max_steps=max_steps, terminate_after=terminate_after)
     summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision,
                                                                          "decoding": getattr(model, "decoding", None), "terminate_after": terminate_after})
@@ -347,7 +351,7 @@ def rollout(
         verdict = f"; [b]{'success' if summary['success'] else 'failure'}[/] (milestones: {', '.join(reached) or 'none'})"
     console.print(
         f"{result.steps} steps, {'terminated' if result.terminated else 'step limit reached'}{verdict}; "
-        f"policy {result.policy_ms:.1f} ms/step, loop {result.control_hz:.1f} Hz → {out / 'rollout.mp4'}, {out / 'result.json'}"
+        f"policy {result.policy_ms:.1f} ms/step, loop {result.control_hz:.1f} Hz → {escape(str(out / 'rollout.mp4'))}, {escape(str(out / 'result.json'))}"
     )
 
 
@@ -361,7 +365,7 @@ def eval_command(
     trials: int = typer.Option(10, help="Rollouts per task and prompt source."),
     seed: int = typer.Option(0, help="Evaluation seed: scenes and prompt videos (always disjoint from training)."),
     workers: int = typer.Option(1, help="Parallel processes."),
-    max_steps: int = typer.Option(120, help="Control steps per rollout."),
+    max_steps: int = typer.Option(120, min=1, help="Control steps per rollout."),
     precision: str = typer.Option("auto", help="auto, fp32 or bf16."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
     terminate_after: int = typer.Option(1, "--terminate-after", help=TERMINATE_AFTER_HELP),
@@ -408,7 +412,7 @@ def eval_command(
     write_report(report, json_path)
     chart = json_path.with_suffix(".png")
     bar_chart(report, chart)
-    console.print(f"report: {json_path}; chart: {chart}" + (f"; videos: {out / 'videos'}" if videos else ""))
+    console.print(f"report: {json_path}; chart: {chart}" + (f"; videos: {out / 'videos'}" if videos else ""), markup=False)
 
 
 @app.command()
@@ -459,7 +463,7 @@ def ablate(
     print_ablation(report, console)
     write_report(report, out / "ablation.json")
     ablation_chart(report, out / "ablation.png")
-    console.print(f"report: {out / 'ablation.json'}; chart: {out / 'ablation.png'}")
+    console.print(f"report: {out / 'ablation.json'}; chart: {out / 'ablation.png'}", markup=False)
 
 
 @app.command()
@@ -467,7 +471,7 @@ def ablate(
 def serve(
     checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint directory (default: the shipped Vid2Robot)."),
     host: str = typer.Option("127.0.0.1", help="Interface to listen on (0.0.0.0 for every interface)."),
-    port: int = typer.Option(8000, help="TCP port."),
+    port: int = typer.Option(8000, min=0, max=65535, help="TCP port (0: one the OS picks)."),
     precision: str = typer.Option("auto", help="auto (bf16 for wide models, fp32 for narrow ones), fp32 or bf16."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
     device: str = typer.Option("cpu", help="cpu or cuda."),
@@ -491,11 +495,13 @@ def serve(
     from v2r.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
     from v2r.errors import UserError
     from v2r.serve import PolicyRunner, PolicyServer
+    from v2r.train import resolve_device
 
+    device = str(resolve_device(device, 0))
     path = checkpoint or DEFAULT_CHECKPOINT
     model, config, _, _ = load_checkpoint(path, device=device)
-    server = PolicyServer(PolicyRunner(model, precision=precision, device=device, decoding=decoding), host, port, log=lambda msg: console.log(msg))
-    console.print(f"serving {path} ({config.preset}, {type(model).__name__}) on ws://{host}:{port}  (health: http://{host}:{port}/healthz; Ctrl-C stops)")
+    server = PolicyServer(PolicyRunner(model, precision=precision, device=device, decoding=decoding), host, port, log=lambda msg: console.log(msg, markup=False, highlight=False))  # client text in it
+    console.print(f"serving {path} ({config.preset}, {type(model).__name__}) on {device}; Ctrl-C stops", markup=False)
     try:
         asyncio.run(server.serve())
     except KeyboardInterrupt:

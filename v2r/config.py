@@ -150,15 +150,24 @@ class Config:
     @classmethod
     def from_dict(cls, d: dict) -> "Config":
         def build(klass, values: dict):
-            known = {f.name: f for f in fields(klass)}
-            unknown = set(values) - set(known)
+            if not isinstance(values, dict):
+                raise ValueError(f"{klass.__name__}: {values!r} is not an object")
+            defaults = klass()
+            unknown = set(values) - {f.name for f in fields(klass)}
             if unknown:
                 raise ValueError(f"unknown {klass.__name__} fields: {', '.join(sorted(unknown))}")
             kw = {}
             for k, v in values.items():
-                default = getattr(klass(), k) if k in known else None
-                kw[k] = _tuplify(v) if isinstance(default, tuple) else v
+                default = getattr(defaults, k)
+                if isinstance(default, tuple):
+                    v = _tuplify(v)
+                elif default is not None and not _same_kind(v, default):  # a hand-edited config fails here, not deep in a model
+                    raise ValueError(f"{klass.__name__}.{k} = {v!r}, expected {type(default).__name__}")
+                kw[k] = v
             return klass(**kw)
+
+        if not isinstance(d, dict):
+            raise ValueError(f"{d!r} is not an object")
 
         return cls(
             preset=d.get("preset", "custom"),
@@ -168,6 +177,14 @@ class Config:
             train=build(TrainConfig, d.get("train", {})),
             bcz=build(BCZConfig, d.get("bcz", {})),
         )
+
+
+def _same_kind(value, default) -> bool:
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(default, bool)
+    if isinstance(default, float):
+        return isinstance(value, (int, float))
+    return isinstance(value, type(default))
 
 
 def _tuplify(v):

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from rich.markup import escape
 from torch import nn
 
 from v2r.config import Config, get_preset
@@ -296,5 +297,5 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
     save_file({k: v.detach().float().contiguous() for k, v in model.encoder.state_dict().items()}, str(tmp), metadata=metadata)
     os.replace(tmp, out)
     state.unlink(missing_ok=True)
-    console.print(f"wrote [b]{out}[/] ({time.perf_counter() - t0:.0f} s); train with `v2r train --init-vit {out}`")
+    console.print(f"wrote [b]{escape(str(out))}[/] ({time.perf_counter() - t0:.0f} s); train with `v2r train --init-vit {escape(str(out))}`")
     return history[-1] if history else {}

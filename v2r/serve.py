@@ -6,7 +6,10 @@ The paper ran Vid2Robot client-server at 5–7 Hz. The wire protocol is that of 
 - a websocket (binary frames, no compression); on connect the server sends one msgpack map of metadata;
 - each request is a msgpack map, numpy arrays encoded as openpi's ``msgpack_numpy`` does
   (``{"__ndarray__": True, "data": bytes, "dtype": str, "shape": list}``); each reply is a msgpack map;
-- an error is sent back as a *text* frame holding the message, and the connection stays usable.
+- an error is sent back as a *text* frame holding the message, and the connection stays usable; a message over
+  ``MAX_MESSAGE_BYTES`` (256 MiB: about 40 full-HD frames) closes it instead (websocket code 1009), so a client
+  sends the prompt already sampled to ``prompt_frames`` frames of ``image_size`` (the metadata's), as
+  ``examples/serve_client.py`` does.
 
 Observation keys (a request):
   ``image``   (H, W, 3) uint8 RGB, the robot camera's newest frame — every request (any size: it is
@@ -27,6 +30,7 @@ machine gains nothing from running two models at once.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import threading
 import time
 from dataclasses import dataclass, field
@@ -187,10 +191,8 @@ class PolicyServer:
     def __init__(self, runner: PolicyRunner, host: str = "127.0.0.1", port: int = 8000, log=None):
         self.runner, self.host, self.port = runner, host, port
         self.log = log or (lambda msg: None)
-        self.connections = 0
 
     async def _handle(self, websocket) -> None:
-        self.connections += 1
         session = Session()
         peer = getattr(websocket, "remote_address", None)
         self.log(f"client connected: {peer}")
@@ -217,7 +219,6 @@ class PolicyServer:
             if not isinstance(e, ConnectionClosed):
                 self.log(f"connection {peer} failed: {type(e).__name__}: {e}")
         finally:
-            self.connections -= 1
             self.log(f"client disconnected: {peer} ({session.stats['requests']} requests, {session.stats['errors']} errors)")
 
     @staticmethod
@@ -233,6 +234,7 @@ class PolicyServer:
 
         async with serve(self._handle, self.host, self.port, compression=None, max_size=MAX_MESSAGE_BYTES, process_request=self._health) as server:
             self.port = server.sockets[0].getsockname()[1]  # port 0 → the one the OS picked
+            self.log(f"listening on ws://{self.host}:{self.port} (health: http://{self.host}:{self.port}/healthz)")
             if ready is not None:
                 ready.set()
             await (stop.wait() if stop is not None else asyncio.Future())
@@ -245,6 +247,7 @@ class ServerThread:
         self.server = PolicyServer(runner, host, port)
         self._loop = asyncio.new_event_loop()
         self._ready = threading.Event()
+        self._error: Exception | None = None
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
@@ -254,16 +257,28 @@ class ServerThread:
 
         async def main():
             task = asyncio.create_task(self.server.serve(ready, self._stop))
-            await ready.wait()
+            waiter = asyncio.create_task(ready.wait())
+            await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
+            if task.done():  # it never listened (a port in use): its exception goes to __enter__
+                waiter.cancel()
+                task.result()
             self._ready.set()
             await task
 
-        self._loop.run_until_complete(main())
+        try:
+            self._loop.run_until_complete(main())
+        except Exception as e:
+            self._error = e
+        finally:
+            self._ready.set()
+            self._loop.close()
 
     def __enter__(self) -> "ServerThread":
         self._thread.start()
         if not self._ready.wait(30):
-            raise RuntimeError("policy server did not start")
+            raise RuntimeError("policy server did not start in 30 s")
+        if self._error is not None:
+            raise self._error
         return self
 
     @property
@@ -271,7 +286,8 @@ class ServerThread:
         return self.server.port
 
     def __exit__(self, *exc) -> None:
-        self._loop.call_soon_threadsafe(self._stop.set)
+        with contextlib.suppress(RuntimeError):  # the loop has ended already: the server failed
+            self._loop.call_soon_threadsafe(self._stop.set)
         self._thread.join(10)
 
 
@@ -287,7 +303,12 @@ class PolicyClient:
 
     def infer(self, obs: dict) -> dict:
         """Send one observation; a server-side error raises RuntimeError with the server's message."""
-        self._ws.send(packb(obs))
+        message = packb(obs)
+        if len(message) > MAX_MESSAGE_BYTES:  # the server would drop the connection instead of answering
+            raise ValueError(f"a {len(message) / 2**20:.0f} MiB request; the server takes at most {MAX_MESSAGE_BYTES // 2**20} MiB: "
+                             "send the prompt sampled to the model's frames and size (v2r.data.prompt.prompt_from_frames with the "
+                             "metadata's prompt_frames and image_size)")
+        self._ws.send(message)
         reply = self._ws.recv()
         if isinstance(reply, str):
             raise RuntimeError(f"policy server: {reply}")

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+from rich.markup import escape
 from torch import nn
 
 from v2r.actions import ActionSpace
@@ -572,7 +573,7 @@ def train(
         optimizer = make_optimizer(model, config.train)
         load_optimizer_state(optimizer, opt_tensors, trainer_state["optimizer"])
         init_vit = extra.get("init_vit")
-        console.print(f"resuming [b]{out}[/] from {latest.name}")
+        console.print(f"resuming [b]{escape(str(out))}[/] from {latest.name}")
     else:
         config = requested_config(opts)
         policy = opts.policy or "vid2robot"
@@ -589,7 +590,7 @@ def train(
         optimizer = make_optimizer(model, config.train)
     t = config.train
     if start >= t.steps:
-        console.print(f"{out}: already trained for {start} of {t.steps} steps")
+        console.print(f"{out}: already trained for {start} of {t.steps} steps", markup=False)
         return TrainResult("finished", start, latest, {})
 
     train_loader, val_loader, cache, used_ids, n_train, n_val = _data(opts, config, action_space, dataset, dist_info)
@@ -633,7 +634,7 @@ def train(
         )
         stored = dataset.meta.get("image_size")
         if stored and config.model.image_size > stored:
-            console.print(f"[yellow]warning[/]: {opts.data} stores {stored} px frames; training at {config.model.image_size} px upsamples them")
+            console.print(f"[yellow]warning[/]: {escape(str(opts.data))} stores {stored} px frames; training at {config.model.image_size} px upsamples them")
     last_ckpt: Path | None = latest if start > 0 else None
     last_metrics: dict = {}
     status = "finished"

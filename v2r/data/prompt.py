@@ -47,8 +47,9 @@ def square_resize(frame: np.ndarray, size: int) -> np.ndarray:
 
 
 def decode_frames(path: str | os.PathLike, size: int, start: float | None = None, end: float | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Decode a video's frames in [start, end] seconds, each resized on the fly with ``square_resize`` so a
-    long 4K video costs little memory → (frames (T, size, size, 3), times (T,), info)."""
+    """Decode a video's frames in [start, end] seconds, each resized on the fly with ``square_resize``, so memory
+    is the frames in range at ``size`` (12 KB each at 64 px, 150 KB at 224), whatever the source resolution →
+    (frames (T, size, size, 3), times (T,), info)."""
     cv2 = import_cv2()
 
     path = Path(path)
@@ -67,7 +68,7 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         expected = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         frames, times = [], []
-        decoded, last_time, source_size = 0, 0.0, None
+        decoded, last_time, source_size, past_end = 0, 0.0, None, False
         while True:
             ok, bgr = cap.read()
             if not ok:
@@ -78,14 +79,17 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
                 t = last_time + (1.0 / fps if fps > 0 else 1.0 / 30)
             last_time = t
             source_size = (bgr.shape[1], bgr.shape[0])
-            if (start is None or t >= start - 1e-6) and (end is None or t <= end + 1e-6):
+            if end is not None and t > end + 1e-6:  # the rest is not needed, nor decoded
+                past_end = True
+                break
+            if start is None or t >= start - 1e-6:
                 frames.append(square_resize(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), size))
                 times.append(t)
     finally:
         cap.release()
     if decoded == 0:
         raise VideoError(f"{path}: no decodable frames (not a video, or the file is corrupt)")
-    if expected > 0 and decoded < 0.9 * expected:
+    if not past_end and expected > 0 and decoded < 0.9 * expected:
         raise VideoError(f"{path}: truncated or corrupt: decoded {decoded} of {expected} frames")
     if start is not None and start > last_time:
         raise VideoError(f"{path}: --start {start:g} s is past the video's end ({last_time:.2f} s)")
@@ -93,7 +97,7 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
         raise VideoError(f"{path}: trim range {start or 0:g}–{end if end is not None else last_time:g} s holds no frame of the video (0–{last_time:.2f} s)")
     if len(frames) < 2:
         raise VideoError(f"{path}: only {len(frames)} decodable frame{'s' if len(frames) != 1 else ''} in range; a prompt needs at least 2")
-    info = {"fps": fps, "decoded_frames": decoded, "source_size": list(source_size), "duration": last_time}
+    info = {"fps": fps, "decoded_frames": decoded, "source_size": list(source_size), "duration": None if past_end else last_time}
     return np.stack(frames), np.asarray(times, np.float64), info
 
 
