@@ -41,6 +41,14 @@ def test_ablation_trains_each_variant_and_compares_them(tmp_path):
                          warmup_steps=3, mixture="robot=1", tasks=["open middle drawer"], max_steps=2, state_frames=2,
                          console=Console(quiet=True))
     assert [r["per_evaluator"] for r in again["variants"]] == [r["per_evaluator"] for r in report["variants"]]
+    # the report says what the checkpoints were trained with, not what the rerun's options omit
+    assert again["protocol"]["init_vit"] == report["protocol"]["init_vit"] == meta["init_vit"]
+    assert again["protocol"]["steps"] == 2 and again["protocol"]["warmup_steps"] == 3
+    # a new variant at another budget is refused, not compared with the old full run
+    with pytest.raises(UserError, match=r"no-tcc was trained unlike .*full in step, train"):
+        run_ablation(data, ["no-tcc"], out=tmp_path / "abl", steps=1, trials=1, evaluators=1, config=config,
+                     warmup_steps=3, mixture="robot=1", tasks=["open middle drawer"], max_steps=2, state_frames=2, init_vit=vit,
+                     console=Console(quiet=True))
     console = Console(record=True, width=160)
     print_ablation(report, console)
     text = console.export_text()
@@ -52,3 +60,15 @@ def test_ablation_trains_each_variant_and_compares_them(tmp_path):
 def test_unknown_variant():
     with pytest.raises(UserError, match="unknown variant"):
         run_ablation(Path("."), ["no-everything"], out=Path("x"), steps=1, trials=1)
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(prompts=("robto",)), "unknown prompt source robto"),
+    (dict(prompts=()), "no prompt source"),
+    (dict(trials=0), "--trials must be ≥ 1"),
+    (dict(decoding="argmx"), "argmx"),
+])
+def test_evaluation_options_fail_before_any_training(tmp_path, options, message):
+    with pytest.raises(UserError, match=message):
+        run_ablation(tmp_path / "no-data", ["no-aux"], out=tmp_path / "abl", steps=1, **{"trials": 1, **options})
+    assert not (tmp_path / "abl").exists()

@@ -40,9 +40,44 @@ def test_plan_rejects_bad_arguments():
         (dict(suite="all", sources=["robot"]), "unknown evaluation suite"),
         (dict(suite="paper9", sources=["alien"]), "unknown prompt source"),
         (dict(suite="paper9", sources=["robot"], tasks=["pick apple"]), "not in suite paper9"),
+        (dict(suite="paper9", sources=[]), "no prompt source"),
     ]:
         with pytest.raises(UserError, match=message):
             plan_trials(trials=1, seed=0, **kwargs)
+    assert plan_trials("paper9", ["robot", "robot"], 1, seed=0) == plan_trials("paper9", ["robot"], 1, seed=0)
+
+
+def test_each_checkpoint_gets_its_own_row_name(tmp_path, monkeypatch):
+    from v2r.eval import model_labels
+
+    monkeypatch.chdir(tmp_path / "..")
+    paths = ["runs/x/checkpoints/step_000100", "runs/x/checkpoints/last", "a/vid2robot-tiny", "b/vid2robot-tiny", "runs/y/checkpoints/last", "."]
+    labels = model_labels(paths, [{"policy": "vid2robot"}] * 5 + [{"policy": "bcz"}])
+    assert len(set(labels.values())) == len(paths)
+    assert labels["runs/y/checkpoints/last"] == "vid2robot (y)" and labels["runs/x/checkpoints/last"] == "vid2robot (runs/x/checkpoints/last)"
+    assert labels["."] == f"bcz ({tmp_path.parent.name})"
+
+
+def test_a_model_that_fails_to_load_in_a_worker_is_an_error_not_a_hang(tmp_path):
+    import signal
+
+    from v2r.errors import UserError
+    from v2r.eval import run_evaluation
+
+    save_checkpoint(tmp_path / "c", constant_policy(Mode.ARM), MICRO, ActionSpace(), extra=DATA)
+
+    def hung(*_):
+        raise TimeoutError("the evaluation pool hung")
+
+    old = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(120)
+    try:
+        with pytest.raises(UserError, match="--precision 'fp16'"):
+            run_evaluation([str(tmp_path / "c")], suite="paper9", sources=["robot"], trials=2, seed=0, tasks=["open middle drawer"],
+                           workers=2, precision="fp16", max_steps=1)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
 
 
 def test_summarize_counts_by_verb_and_milestone():
@@ -69,6 +104,8 @@ def test_eval_fills_a_row_per_checkpoint(tmp_path):
         save_checkpoint(tmp_path / name, constant_policy(mode), MICRO, ActionSpace(), extra=DATA)
         ckpts += ["--checkpoint", str(tmp_path / name)]
     out = tmp_path / "eval"
+    stale = out / "videos" / "vid2robot_moves" / "open_middle_drawer_robot_0_success"  # an earlier eval's
+    stale.mkdir(parents=True)
     args = ["eval", *ckpts, "--suite", "paper9", "--task", "open middle drawer", "--task", "pick green rice chip bag",
             "--prompts", "robot,human", "--trials", "1", "--max-steps", "3", "--out", str(out)]
     result = runner.invoke(app, args)
@@ -86,5 +123,12 @@ def test_eval_fills_a_row_per_checkpoint(tmp_path):
     assert all(len(s) == 1 for s in scenes.values())
     assert (out / "eval_paper9.png").stat().st_size > 1000
     videos = list((out / "videos").rglob("rollout.mp4"))
-    assert len(videos) == len(records)
+    assert len(videos) == len(records) and not stale.exists()
+    assert {v.parent.parent.name for v in videos} == {"vid2robot_moves", "vid2robot_quits"}
     assert "Table I layout" in result.output and "Partial success" in result.output
+
+
+def test_report_path_and_seed_are_checked_before_any_rollout(tmp_path):
+    for args, message in ((["--json", str(tmp_path)], "the report is a file"), (["--json", str(tmp_path / "r.png")], "r.png"), (["--seed", "-1"], "--seed")):
+        result = runner.invoke(app, ["eval", "--checkpoint", str(tmp_path / "none"), *args])
+        assert result.exit_code == 2 and message in result.output, result.output

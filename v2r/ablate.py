@@ -37,7 +37,8 @@ def run_ablation(
     ``config`` replaces the preset with a whole config (tests); ``tasks`` limits the paper9 tasks; ``init_vit``
     starts every variant's image encoder from the same pretrained weights; ``state_frames`` sets every variant's k."""
     from v2r.actions import resolve_decoding
-    from v2r.eval import run_evaluation
+    from v2r.checkpoint import read_checkpoint_meta
+    from v2r.eval import plan_trials, run_evaluation
     from v2r.train import TrainOptions, train
 
     unknown = [v for v in variants if v not in VARIANTS]
@@ -45,6 +46,8 @@ def run_ablation(
         raise UserError(f"unknown variant(s) {', '.join(unknown)}; choose from: {', '.join(VARIANTS)}")
     if evaluators < 1:
         raise UserError(f"--evaluators must be ≥ 1, got {evaluators}")
+    plan_trials("paper9", list(prompts), trials, 1000 * seed, tasks)  # evaluation's options fail now, not after hours of training
+    decoding = resolve_decoding(decoding)
     names = ["full"] + [v for v in variants if v != "full"]
     checkpoints = {}
     for name in names:
@@ -58,8 +61,15 @@ def run_ablation(
         if result.status == "interrupted":
             raise KeyboardInterrupt
         checkpoints[name] = str(run / "checkpoints" / "last")
+    recipe = {name: _recipe(read_checkpoint_meta(path)) for name, path in checkpoints.items()}
+    for name in names[1:]:
+        differ = [k for k in recipe["full"] if recipe[name][k] != recipe["full"][k]]
+        if differ:  # e.g. a variant resumed from a run trained for more steps, or from other encoder weights
+            raise UserError(f"{out / name} was trained unlike {out / 'full'} in {', '.join(differ)}: a variant may differ only in its "
+                            f"auxiliary losses; retrain one of them (delete its directory) or give the options it was trained with")
     paths = list(checkpoints.values())
     per_evaluator: dict[str, list[float]] = {n: [] for n in names}
+    rollouts = dict.fromkeys(names, 0)
     reports = []
     for e in range(evaluators):
         report = run_evaluation(paths, suite="paper9", sources=list(prompts), trials=trials, seed=1000 * seed + e, tasks=tasks,
@@ -68,22 +78,30 @@ def run_ablation(
         for name, path in checkpoints.items():
             rs = [r["success"] for r in report["records"] if r["checkpoint"] == path]
             per_evaluator[name].append(float(np.mean(rs)))
-    n_tasks = len(tasks) if tasks else 9
+            rollouts[name] += len(rs)
     rows = [
         {"variant": n, "losses_off": list(VARIANTS[n]), "mean": float(np.mean(v)), "std": float(np.std(v)), "per_evaluator": v,
-         "rollouts": evaluators * trials * n_tasks * len(prompts)}
+         "rollouts": rollouts[n]}
         for n, v in per_evaluator.items()
     ]
+    trained = recipe["full"]  # what the checkpoints were trained with, which a resumed run's options need not say
     return {
-        "protocol": {"data": str(data), "preset": config.preset if config else preset, "steps": steps, "batch_size": batch_size,
-                     "warmup_steps": warmup_steps, "mixture": mixture, "seed": seed, "evaluators": evaluators,
-                     "init_vit": None if init_vit is None else str(init_vit), "state_frames": state_frames,
-                     "trials": trials, "prompts": list(prompts), "suite": "paper9", "tasks": tasks or "all 9",
-                     "decoding": resolve_decoding(decoding)},
+        "protocol": {"data": str(data), "preset": config.preset if config else preset, "steps": trained["step"], "batch_size": trained["train"]["batch_size"],
+                     "warmup_steps": trained["train"]["warmup_steps"], "mixture": trained["train"]["mixture"], "seed": seed, "evaluators": evaluators,
+                     "init_vit": trained["init_vit"], "state_frames": trained["model"]["state_frames"],
+                     "trials": trials, "prompts": report["protocol"]["sources"], "suite": "paper9", "tasks": tasks or "all 9",
+                     "decoding": decoding},
         "variants": rows,
         "checkpoints": checkpoints,
         "tables": reports,
     }
+
+
+def _recipe(meta: dict) -> dict:
+    """What two variants of one ablation must share: everything they were trained with but the losses."""
+    c = meta["config"]
+    return {"step": meta.get("step"), "data": meta.get("data", {}).get("fingerprint"), "init_vit": meta.get("init_vit"),
+            "model": c["model"], "train": c["train"], "augment": c["augment"]}
 
 
 def print_ablation(report: dict, console) -> None:

@@ -85,7 +85,7 @@ def collect(
     suite: str = typer.Option("paper9", help="Task suite: paper9, all or transfer."),
     episodes: int = typer.Option(100, help="Number of episodes (split over tasks and embodiments)."),
     embodiment: str = typer.Option("both", help="robot, human (hindsight) or both (robot + hindsight + co-located)."),
-    seed: int = typer.Option(0, help="Seeds every episode (episode i gets its seeds from (seed, i))."),
+    seed: int = typer.Option(0, min=0, help="Seeds every episode (episode i gets its seeds from (seed, i))."),
     workers: int = typer.Option(1, help="Parallel worker processes, each with its own PyBullet client."),
     image_size: int = typer.Option(128, "--image-size", help="Camera image side in pixels."),
     perturb: float = typer.Option(0.0, help="Per-step chance that the robot expert's execution is perturbed (a pause or a nudge; DART) while its own action is recorded."),
@@ -163,7 +163,7 @@ def train(
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Samples per step over all processes (default: the preset's)."),
     lr: Optional[float] = typer.Option(None, help="Peak learning rate after warmup (default: the preset's; BC-Z: its published constant rate)."),
     warmup_steps: Optional[int] = typer.Option(None, "--warmup-steps", help="Linear warmup steps (default: the preset's; BC-Z: none)."),
-    seed: int = typer.Option(0, help="Seed of the weights, the data split and every batch."),
+    seed: int = typer.Option(0, min=0, help="Seed of the weights, the data split and every batch."),
     mixture: Optional[str] = typer.Option(None, help="Pair-source weights, e.g. robot=0.6,hindsight=0.2,colocated=0.2 (default: 90/5/5)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint, with its options."),
     no_tcc: bool = typer.Option(False, "--no-tcc", help="Switch off the temporal cycle-consistency loss."),
@@ -226,7 +226,7 @@ def pretrain(
     steps: int = typer.Option(2000, help="Optimizer steps."),
     batch_size: int = typer.Option(256, "--batch-size", help="Frames per step."),
     lr: float = typer.Option(1e-3, help="Peak learning rate (cosine to 1/50 of it)."),
-    seed: int = typer.Option(0, help="Seed of the weights and batches; also the data split, which must match `v2r train --seed`."),
+    seed: int = typer.Option(0, min=0, help="Seed of the weights and batches; also the data split, which must match `v2r train --seed`."),
     precision: str = typer.Option("auto", help="auto (bf16 autocast where the hardware has it, else fp32), bf16 or fp32."),
 ) -> None:
     """Pretrain the image encoder on a dataset's frames: what each patch shows, where the gripper is.
@@ -308,7 +308,7 @@ def rollout(
     prompt: list[str] = typer.Option(..., help="A prompt video (MP4, MOV, WebM, ...), a clip from `v2r record`, or 'blank'. Repeat to chain tasks."),
     checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint directory (default: the shipped Vid2Robot)."),
     task: Optional[str] = typer.Option(None, help="Build this task's scene and judge success (default: a scene with every main object)."),
-    scene_seed: int = typer.Option(0, help="Scene seed: layout, distractors, colours, light, camera jitter."),
+    scene_seed: int = typer.Option(0, min=0, help="Scene seed: layout, distractors, colours, light, camera jitter."),
     max_steps: int = typer.Option(120, min=1, help="Control steps in all (5 Hz by default)."),
     out: Path = typer.Option(Path("out/rollout"), help="Directory for rollout.mp4 and result.json."),
     precision: str = typer.Option("auto", help="auto (measured best per model width), fp32 or bf16."),
@@ -363,7 +363,7 @@ def eval_command(
     task: Optional[list[str]] = typer.Option(None, help="Only these tasks of the suite (repeat the option)."),
     prompts: str = typer.Option("robot,human", help="Prompt sources, comma-separated: robot, human."),
     trials: int = typer.Option(10, help="Rollouts per task and prompt source."),
-    seed: int = typer.Option(0, help="Evaluation seed: scenes and prompt videos (always disjoint from training)."),
+    seed: int = typer.Option(0, min=0, help="Evaluation seed: scenes and prompt videos (always disjoint from training)."),
     workers: int = typer.Option(1, help="Parallel processes."),
     max_steps: int = typer.Option(120, min=1, help="Control steps per rollout."),
     precision: str = typer.Option("auto", help="auto, fp32 or bf16."),
@@ -390,11 +390,15 @@ def eval_command(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from v2r.checkpoint import DEFAULT_CHECKPOINT
+    from v2r.errors import UserError
     from v2r.eval import bar_chart, plan_trials, print_tables, run_evaluation, write_report
 
     checkpoints = [str(c) for c in (checkpoint or [DEFAULT_CHECKPOINT])]
     sources = [s.strip() for s in prompts.split(",") if s.strip()]
     n = len(plan_trials(suite, sources, trials, seed, task))
+    json_path = json_out or out / f"eval_{suite}.json"
+    if json_path.is_dir() or json_path.suffix == ".png":  # found now, not after every rollout has run
+        raise UserError(f"--json {json_path}: the report is a file, and its chart goes beside it as {json_path.with_suffix('.png').name}")
     columns = (TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TimeRemainingColumn())
     with Progress(*columns, console=console) as bar:
         job = bar.add_task(f"eval {suite}", total=n, rate="")
@@ -408,7 +412,6 @@ def eval_command(
         report = run_evaluation(checkpoints, suite=suite, sources=sources, trials=trials, seed=seed, tasks=task, workers=workers,
                                 max_steps=max_steps, precision=precision, decoding=decoding, terminate_after=terminate_after, video_dir=str(out / "videos") if videos else None, progress=advance)
     print_tables(report, console)
-    json_path = json_out or out / f"eval_{suite}.json"
     write_report(report, json_path)
     chart = json_path.with_suffix(".png")
     bar_chart(report, chart)
@@ -432,7 +435,7 @@ def ablate(
     trials: int = typer.Option(2, help="Rollouts per task and evaluator (the paper: 2)."),
     evaluators: int = typer.Option(3, help="Independent evaluation seeds (the paper: 3 people)."),
     prompts: str = typer.Option("human", help="Prompt sources, comma-separated."),
-    seed: int = typer.Option(0, help="Training and evaluation seed."),
+    seed: int = typer.Option(0, min=0, help="Training and evaluation seed."),
     workers: int = typer.Option(1, help="Parallel evaluation processes."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
     init_vit: Optional[Path] = typer.Option(None, "--init-vit", help="Start every variant's image encoder from these weights (e.g. `v2r pretrain`'s)."),
@@ -457,9 +460,13 @@ def ablate(
         from v2r.errors import UserError
 
         raise UserError("name at least one variant to compare with the full model: --no-aux, --no-tcc, --no-vvcl, --no-vtcl")
-    report = run_ablation(data, variants, out=out, steps=steps, trials=trials, evaluators=evaluators, preset=preset, batch_size=batch_size,
-                          warmup_steps=warmup_steps, mixture=mixture, seed=seed, init_vit=init_vit, state_frames=state_frames,
-                          prompts=tuple(s.strip() for s in prompts.split(",") if s.strip()), workers=workers, decoding=decoding, console=console)
+    try:
+        report = run_ablation(data, variants, out=out, steps=steps, trials=trials, evaluators=evaluators, preset=preset, batch_size=batch_size,
+                              warmup_steps=warmup_steps, mixture=mixture, seed=seed, init_vit=init_vit, state_frames=state_frames,
+                              prompts=tuple(s.strip() for s in prompts.split(",") if s.strip()), workers=workers, decoding=decoding, console=console)
+    except KeyboardInterrupt:
+        err_console.print("[yellow]interrupted[/]: rerun the same command to continue (every variant resumes; ablate has no --resume)")
+        raise typer.Exit(code=130)
     print_ablation(report, console)
     write_report(report, out / "ablation.json")
     ablation_chart(report, out / "ablation.png")

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from collections import defaultdict
+import re
+import shutil
+from collections import Counter, defaultdict
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -55,6 +57,9 @@ def plan_trials(suite: str, sources: list[str], trials: int, seed: int, tasks: l
     bad = [s for s in sources if s not in PROMPT_SOURCES]
     if bad:
         raise UserError(f"unknown prompt source {', '.join(bad)}; choose from: {', '.join(PROMPT_SOURCES)}")
+    if not sources and suite != "no-prompt":
+        raise UserError(f"no prompt source given; choose from: {', '.join(PROMPT_SOURCES)}")
+    sources = list(dict.fromkeys(sources))  # "robot,robot" would run every trial twice
     if trials < 1:
         raise UserError(f"--trials must be ≥ 1, got {trials}")
     names = suite_tasks("paper9" if suite == "no-prompt" else suite)
@@ -91,6 +96,15 @@ def make_prompt_video(trial: Trial, image_size: int) -> np.ndarray:
 
 # ---- workers -------------------------------------------------------------------------------------------
 _MODELS: dict = {}
+_WORKER_ERROR: list[Exception] = []  # of a pool worker's start-up, raised by its first trial
+
+
+def _init_pool_worker(*args) -> None:
+    """A pool restarts a worker whose initializer raises, forever: keep the error for the trials to raise."""
+    try:
+        _init_worker(*args)
+    except Exception as e:
+        _WORKER_ERROR.append(e)
 
 
 def _init_worker(checkpoints: list[str], threads: int, precision: str, decoding: str) -> None:
@@ -111,14 +125,16 @@ def _run_trial(args: tuple) -> list[dict]:
     from v2r.rollout import run_rollout, write_rollout
     from v2r.sim.env import Env
 
-    trial, render_size, control_hz, max_steps, terminate_after, video_dir = args
+    if _WORKER_ERROR:
+        raise _WORKER_ERROR[0]
+    trial, render_size, control_hz, max_steps, terminate_after, video_dirs = args
     video = make_prompt_video(trial, render_size)
     records = []
     for path, (model, config, _, meta) in _MODELS.items():
         m = config.model
         prompt = prompt_from_frames(video, n=m.prompt_frames, size=m.image_size)
         with Env(trial.task, trial.scene_seed, render_size, control_hz=control_hz) as env:
-            keep = video_dir is not None and trial.index < VIDEOS_PER_CELL
+            keep = video_dirs is not None and trial.index < VIDEOS_PER_CELL
             result = run_rollout(model, env, [prompt], max_steps=max_steps, keep_frames=keep, terminate_after=terminate_after)
         ev = result.evaluation
         record = {
@@ -128,23 +144,29 @@ def _run_trial(args: tuple) -> list[dict]:
             "terminated": result.terminated, "policy_ms": result.policy_ms,
         }
         if result.frames:
-            name = f"{slug(Path(path).name)}/{slug(trial.task)}_{trial.source}_{trial.index}_{'success' if record['success'] else 'failure'}"
-            write_rollout(Path(video_dir) / name, [prompt], result, fps=control_hz, extra={k: v for k, v in record.items() if k != "milestones"})
-            record["video"] = str(Path(video_dir) / name / "rollout.mp4")
+            folder = Path(video_dirs[path]) / f"{slug(trial.task)}_{trial.source}_{trial.index}_{'success' if record['success'] else 'failure'}"
+            write_rollout(folder, [prompt], result, fps=control_hz, extra={k: v for k, v in record.items() if k != "milestones"})
+            record["video"] = str(folder / "rollout.mp4")
         records.append(record)
     return records
 
 
 def slug(text: str) -> str:
-    return "".join(c if c.isalnum() else "_" for c in text).strip("_")
+    return re.sub(r"[^0-9A-Za-z]+", "_", text).strip("_")
 
 
-def model_label(path: str, meta: dict, policy: str) -> str:
-    """``policy (name)``: a run's checkpoints (RUN/checkpoints/last or step_N) are named after the run."""
-    p = Path(path)
-    in_run = p.parent.name == "checkpoints" and (p.name == "last" or p.name.startswith("step_"))
-    name = p.parent.parent.name if in_run else p.name
-    return meta.get("label") or f"{policy} ({name})"
+def model_labels(checkpoints: list[str], metas: list[dict]) -> dict[str, str]:
+    """``policy (name)``: a run's checkpoints (RUN/checkpoints/last or step_N) are named after the run; where two
+    would share a name (two steps of a run, two runs' ``last``), each is named by its path instead, since a
+    table has one row per name."""
+    short, full = {}, {}
+    for path, meta in zip(checkpoints, metas):
+        p, policy = Path(path), meta.get("policy", "vid2robot")
+        in_run = p.parent.name == "checkpoints" and (p.name == "last" or p.name.startswith("step_"))
+        short[path] = f"{policy} ({p.parent.parent.name if in_run else p.resolve().name})"
+        full[path] = f"{policy} ({path})"
+    counts = Counter(short.values())
+    return {c: full[c] if counts[short[c]] > 1 else short[c] for c in checkpoints}
 
 
 def run_evaluation(
@@ -156,6 +178,7 @@ def run_evaluation(
     never terminates (BC-Z) runs the full ``max_steps``, as the paper ran it."""
     from v2r.checkpoint import read_checkpoint_meta
 
+    checkpoints = list(dict.fromkeys(map(str, checkpoints)))
     decoding = resolve_decoding(decoding)
     if terminate_after < 1:
         raise UserError(f"--terminate-after must be ≥ 1, got {terminate_after}")
@@ -166,7 +189,13 @@ def run_evaluation(
         raise UserError(f"the checkpoints were trained on data of different image sizes / control rates ({sorted(render)}, {sorted(hz)}): evaluate them separately")
     render_size, control_hz = render.pop(), hz.pop()
     plan = plan_trials(suite, sources, trials, seed, tasks)
-    jobs = [(t, render_size, control_hz, max_steps, terminate_after, video_dir) for t in plan]
+    labels = model_labels(checkpoints, metas)
+    video_dirs = None
+    if video_dir is not None:  # each model's folder is rewritten whole, so no earlier run's rollouts stay beside these
+        video_dirs = {c: str(Path(video_dir) / slug(labels[c])) for c in checkpoints}
+        for d in video_dirs.values():
+            shutil.rmtree(d, ignore_errors=True)
+    jobs = [(t, render_size, control_hz, max_steps, terminate_after, video_dirs) for t in plan]
     records: list[dict] = []
     workers = max(1, min(workers, len(jobs)))
     threads = max(1, (os.cpu_count() or 1) // workers)
@@ -175,7 +204,7 @@ def run_evaluation(
         iterator = map(_run_trial, jobs)
         pool = None
     else:
-        pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(checkpoints, threads, precision, decoding))
+        pool = mp.get_context("spawn").Pool(workers, initializer=_init_pool_worker, initargs=(checkpoints, threads, precision, decoding))
         iterator = pool.imap_unordered(_run_trial, jobs)
     try:
         for batch in iterator:
@@ -186,12 +215,11 @@ def run_evaluation(
         if pool is not None:
             pool.terminate()
         _MODELS.clear()
-    labels = {c: model_label(c, m, m.get("policy", "vid2robot")) for c, m in zip(checkpoints, metas)}
     for r in records:
         r["model"] = labels[r["checkpoint"]]
     records.sort(key=lambda r: (checkpoints.index(r["checkpoint"]), r["task"], r["source"], r["index"]))
     return {
-        "protocol": {"suite": suite, "tasks": sorted({t.task for t in plan}), "sources": sources if suite != "no-prompt" else ["blank"], "trials": trials, "seed": seed,
+        "protocol": {"suite": suite, "tasks": sorted({t.task for t in plan}), "sources": list(dict.fromkeys(t.source for t in plan)), "trials": trials, "seed": seed,
                      "max_steps": max_steps, "image_size": render_size, "control_hz": control_hz, "decoding": decoding,
                      "terminate_after": terminate_after},
         "models": [labels[c] for c in checkpoints],
