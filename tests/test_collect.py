@@ -2,10 +2,18 @@
 
 import json
 import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
+import v2r.collect
 from v2r.cli import app
 from v2r.collect import collect, plan_jobs
 from v2r.data.episodes import load_dataset
@@ -78,3 +86,78 @@ def test_cli_reports_bad_suite_in_one_line(tmp_path):
     res = CliRunner().invoke(app, ["collect", "--out", str(tmp_path / "x"), "--suite", "paper10"])
     assert res.exit_code == 2
     assert "unknown suite" in res.output and "Traceback" not in res.output
+
+
+def test_sigterm_leaves_an_index_of_every_episode_and_rerun_finishes(tmp_path):
+    """A plain `kill` mid-collect rebuilds index.json from disk like Ctrl-C does (it used to keep the stale one)."""
+    out, eps = tmp_path / "ds", tmp_path / "ds" / "episodes"
+    cmd = [sys.executable, "-m", "v2r", "collect", "--out", str(out), "--suite", ARGS["suite"],
+           "--episodes", str(ARGS["episodes"]), "--embodiment", ARGS["embodiment"], "--seed", str(ARGS["seed"]),
+           "--image-size", str(ARGS["image_size"])]
+    proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parents[1], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        # an episode directory appears whole (renamed into place), so the first one means episode 0 is done
+        while not (eps.is_dir() and any(not d.name.startswith(".") for d in eps.iterdir())):
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, "no episode written in time"
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode not in (0, -signal.SIGTERM), err  # stopped by the handler, not killed by the signal
+    assert "Traceback" not in err, err
+    on_disk = sorted(d.name for d in eps.iterdir() if (d / "episode.json").is_file())
+    assert 1 <= len(on_disk) < ARGS["episodes"]
+    index = json.loads((out / "index.json").read_text())
+    assert sorted(r["id"] for r in index["episodes"]) == on_disk
+    assert sorted(r["id"] for r in load_dataset(out).records) == on_disk
+    ran = []
+    collect(out, workers=1, progress=lambda r, d, t: ran.append(r["id"]), **ARGS)
+    planned = [j.id for j in plan_jobs(ARGS["suite"], ARGS["episodes"], ARGS["embodiment"], ARGS["seed"])]
+    assert sorted(on_disk + ran) == sorted(planned)
+    assert sorted(r["id"] for r in load_dataset(out).records) == sorted(planned)
+
+
+def _report_signals(args) -> dict:
+    """Stands in for the pool's episode runner: which signal handlers a collect worker runs with."""
+    job = args[0]
+    return {**asdict(job), "success": False, "length": 0, "seconds": 0.0,
+            "sigint_ignored": signal.getsignal(signal.SIGINT) == signal.SIG_IGN,
+            "sigterm_default": signal.getsignal(signal.SIGTERM) == signal.SIG_DFL}
+
+
+def test_workers_ignore_ctrl_c_and_sigterm_handler_is_scoped(tmp_path, monkeypatch):
+    """Ctrl-C reaches every process of the group: workers ignore it (the parent terminates them, quietly, so no
+    per-worker KeyboardInterrupt traceback); only the parent turns SIGTERM into KeyboardInterrupt, and only while
+    collect runs. A real Ctrl-C on a subprocess would race the worker start-up and the parent's terminate(), so
+    this checks the handlers the pool's workers and the parent hold instead."""
+    monkeypatch.setattr(v2r.collect, "_worker", _report_signals)  # looked up by name in the forked workers too
+    before = signal.getsignal(signal.SIGTERM)
+    recs, during = [], []
+
+    def progress(rec, done, total):
+        recs.append(rec)
+        during.append(signal.getsignal(signal.SIGTERM))
+
+    small = dict(suite="paper9", episodes=2, embodiment="robot", seed=0, image_size=16)
+    collect(tmp_path / "pool", workers=2, progress=progress, **small)
+    assert len(recs) == 2 and all(r["sigint_ignored"] and r["sigterm_default"] for r in recs), recs
+    assert all(h not in (signal.SIG_DFL, signal.SIG_IGN, None, before) for h in during)
+    assert signal.getsignal(signal.SIGTERM) == before  # restored
+    errors = []  # outside the main thread no handler can be set: collect must still run
+    t = threading.Thread(target=lambda: _collect_or_record(errors, tmp_path / "thread", small))
+    t.start()
+    t.join(timeout=60)
+    assert not t.is_alive() and not errors, errors
+
+
+def _collect_or_record(errors: list, out, kwargs) -> None:
+    try:
+        collect(out, workers=1, **kwargs)
+    except BaseException as e:  # noqa: BLE001 - reported to the main thread
+        errors.append(repr(e))

@@ -121,6 +121,37 @@ def test_bad_inputs_are_user_errors(data, tmp_path):
         train(_opts(data, tmp_path / "run", batch_size=7))
     with pytest.raises(UserError, match="--image-size 30 must be a multiple of --patch-size 8"):
         train(_opts(data, tmp_path / "run", image_size=30, patch_size=8))
+    for name in ("log_every", "val_every", "checkpoint_every"):
+        with pytest.raises(UserError, match=f"--{name.replace('_', '-')} must be ≥ 1"):
+            train(_opts(data, tmp_path / "run", **{name: 0}))
+    with pytest.raises(UserError, match="--hold-steps 4 has no effect"):
+        train(_opts(data, tmp_path / "run", config=SMALL.replace(train={"final_step_fraction": 0.0}), extra_train={"final_hold_steps": 4}))
+    assert not (tmp_path / "run").exists()
+
+
+def test_resume_refuses_data_of_another_size_and_warns_of_another_precision(data, tmp_path):
+    from rich.console import Console
+
+    result = train(_opts(data, tmp_path, steps=1, precision="fp32"))
+    trainer = result.checkpoint / "trainer.json"
+    assert json.loads(trainer.read_text())["precision"] == "fp32"
+    trainer.write_text(json.dumps({**json.loads(trainer.read_text()), "precision": "bf16"}))  # as if trained on an AMX machine
+    console = Console(record=True, width=300)
+    train(_opts(data, tmp_path, steps=2, precision="fp32", resume=True), console)
+    assert "trained in bf16 until step 1 and continues in fp32" in console.export_text()
+    config = result.checkpoint.parent / "step_000002" / "config.json"
+    meta = json.loads(config.read_text())
+    config.write_text(json.dumps({**meta, "data": {**meta["data"], "image_size": 7}}))
+    with pytest.raises(UserError, match="image_size 7"):
+        train(_opts(data, tmp_path, steps=3, resume=True))
+
+
+def test_checkpoints_are_ordered_by_step_not_by_name(tmp_path):
+    from v2r.train import step_checkpoints
+
+    for step in (999_999, 1_000_000, 5):
+        (tmp_path / "checkpoints" / f"step_{step:06d}").mkdir(parents=True)
+    assert [p.name for p in step_checkpoints(tmp_path)] == ["step_000005", "step_999999", "step_1000000"]
 
 
 @pytest.mark.parametrize("amx, avx512_bf16, native", [(True, False, True), (False, True, True), (False, False, False)])
@@ -272,6 +303,27 @@ def test_init_vit_loads_pretrained_encoder_weights(data, tmp_path):
     save_file({"pos_embed": torch.zeros(1, 3, 7)}, str(tmp_path / "bad.safetensors"))
     with pytest.raises(UserError, match="does not fit"):
         train(_opts(data, tmp_path / "run2", steps=1, init_vit=tmp_path / "bad.safetensors"))
+    # other weights given on resume would be ignored, so they are refused
+    save_file({k: v + 1 for k, v in weights.items()}, str(tmp_path / "other.safetensors"))
+    with pytest.raises(UserError, match="resume without --init-vit"):
+        train(_opts(data, tmp_path / "run", steps=3, lr=1e-9, resume=True, init_vit=tmp_path / "other.safetensors"))
+    assert train(_opts(data, tmp_path / "run", steps=3, lr=1e-9, resume=True, init_vit=tmp_path / "vit.safetensors")).step == 3
+
+
+def test_validation_episodes_the_encoder_was_pretrained_on_are_counted(data, tmp_path):
+    from rich.console import Console
+    from safetensors.torch import save_file
+
+    from v2r.data.episodes import load_dataset
+    from v2r.model.vit import image_encoder
+
+    seeds = [r["seed"] for r in load_dataset(data).records]  # as if pretrained on every episode, validation included
+    weights = {k: v.contiguous() for k, v in image_encoder(SMALL.model).state_dict().items()}
+    save_file(weights, str(tmp_path / "vit.safetensors"), metadata={"v2r": json.dumps({"train_episode_seeds": seeds})})
+    console = Console(record=True, width=300)
+    result = train(_opts(data, tmp_path / "run", steps=1, init_vit=tmp_path / "vit.safetensors"), console)
+    seen = json.loads((result.checkpoint / "config.json").read_text())["init_vit"]["validation_episodes_seen"]
+    assert seen > 0 and f"pretrained on {seen} of the {seen} validation episodes" in console.export_text()
 
 
 def test_a_dataset_with_evaluation_seeds_is_refused(data, tmp_path):

@@ -12,14 +12,18 @@ Seeds: episode ``i`` gets its demonstrator seed and its scene seed from ``numpy.
 i])``; the id is ``<i:06d>-<source>-<task slug>``. Failed expert episodes are not written as episodes (so they
 never reach training) but their records go to ``failed/<id>.json`` and are counted in ``index.json``.
 Every episode is written atomically and ``index.json`` is rebuilt from what is on disk, so Ctrl-C or a kill
-leaves a valid dataset and rerunning the same command finishes it without duplicates.
+(SIGTERM, which ``collect`` turns into ``KeyboardInterrupt`` while it runs) leaves a valid dataset and rerunning
+the same command finishes it without duplicates. Pool workers ignore Ctrl-C: the parent stops them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -122,6 +126,32 @@ def _worker(args) -> dict:
     return run_job(*args)
 
 
+def _init_worker() -> None:
+    """Pool initializer: Ctrl-C (SIGINT reaches the whole process group) is left to the parent, which stops the
+    workers with ``pool.terminate()``; that SIGTERM kills them quietly rather than running the parent's handler
+    that a forked worker inherits. Without this each worker prints its own KeyboardInterrupt traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """While the block runs, SIGTERM (a plain ``kill``) raises KeyboardInterrupt like Ctrl-C does, so the
+    ``finally`` that rebuilds ``index.json`` runs. Only in the main thread (elsewhere signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:  # None: the previous handler was not set from Python; the default is the closest to restore
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
 def _meta(args: dict, episodes: int, root: Path) -> dict:
     """The index's metadata: the collection's arguments (``args``, as checked on resume) and what is on disk."""
     from v2r.sim.env import SCENE_CLASSES
@@ -201,28 +231,31 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
             progress(rec, done, total)
 
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    pool = ctx.Pool(workers) if workers > 1 and total > 1 else None
-    try:
-        for phase in (first, later):
-            if phase is later:
-                runnable = []
-                for j in phase:
-                    if episode_exists(root, j.colocated_with):
-                        runnable.append(j)
-                    else:  # its robot episode failed: no scene to share
-                        write_json_atomic(_failed_path(root, j.id), {**asdict(j), "skipped": True, "success": False})
-                        handle({**asdict(j), "skipped": True, "success": False, "length": 0, "seconds": 0.0})
-                phase = runnable
-            work = [(j, str(root), image_size, perturb, stop_when_done, retry) for j in phase]
-            results = pool.imap_unordered(_worker, work) if pool else map(_worker, work)
-            for rec in results:
-                handle(rec)
-    finally:
-        if pool:
-            pool.terminate()
-            pool.join()
-        # rebuilt from disk: whatever finished is in, whatever did not is not
-        write_index(root, _meta(args, episodes, root))
+    pool = None
+    with _sigterm_as_interrupt():
+        try:
+            if workers > 1 and total > 1:
+                pool = ctx.Pool(workers, initializer=_init_worker)
+            for phase in (first, later):
+                if phase is later:
+                    runnable = []
+                    for j in phase:
+                        if episode_exists(root, j.colocated_with):
+                            runnable.append(j)
+                        else:  # its robot episode failed: no scene to share
+                            write_json_atomic(_failed_path(root, j.id), {**asdict(j), "skipped": True, "success": False})
+                            handle({**asdict(j), "skipped": True, "success": False, "length": 0, "seconds": 0.0})
+                    phase = runnable
+                work = [(j, str(root), image_size, perturb, stop_when_done, retry) for j in phase]
+                results = pool.imap_unordered(_worker, work) if pool else map(_worker, work)
+                for rec in results:
+                    handle(rec)
+        finally:
+            if pool:
+                pool.terminate()
+                pool.join()
+            # rebuilt from disk: whatever finished is in, whatever did not is not
+            write_index(root, _meta(args, episodes, root))
     return summarize(root, new_records, time.perf_counter() - t0)
 
 

@@ -144,6 +144,12 @@ def requested_config(opts: TrainOptions, base: Config | None = None) -> Config:
         raise UserError(f"final_step_fraction must be in [0, 1), got {t.final_step_fraction}")
     if t.final_hold_steps < 0:
         raise UserError(f"--hold-steps (final_hold_steps) must be ≥ 0, got {t.final_hold_steps}")
+    if opts.extra_train.get("final_hold_steps") and t.final_step_fraction == 0:
+        raise UserError(f"--hold-steps {t.final_hold_steps} has no effect: this {'policy' if opts.policy == 'bcz' else 'preset'} draws no final steps "
+                        "(final_step_fraction 0), and hold steps are drawn only as final steps")
+    for name in ("log_every", "val_every", "checkpoint_every"):
+        if getattr(t, name) < 1:
+            raise UserError(f"--{name.replace('_', '-')} must be ≥ 1, got {getattr(t, name)}")
     if t.batch_size % t.timesteps_per_pair:
         raise UserError(f"--batch-size {t.batch_size} is not a multiple of the {t.timesteps_per_pair} timesteps per pair")
     return config
@@ -298,10 +304,15 @@ def checkpoint_root(out: Path) -> Path:
 
 def latest_checkpoint(out: Path) -> Path | None:
     """The newest whole step directory (partial ones never carry a final name: they are renamed into place)."""
-    root = checkpoint_root(out)
-    steps = sorted(root.glob("step_*")) if root.is_dir() else []
-    steps = [p for p in steps if (p / "trainer.json").is_file()]
+    steps = [p for p in step_checkpoints(out) if (p / "trainer.json").is_file()]
     return steps[-1] if steps else None
+
+
+def step_checkpoints(out: Path) -> list[Path]:
+    """``checkpoints/step_N`` by N (as text, step_1000000 would sort before step_999999)."""
+    root = checkpoint_root(out)
+    found = [p for p in root.glob("step_*") if p.name[5:].isdigit()] if root.is_dir() else []
+    return sorted(found, key=lambda p: int(p.name[5:]))
 
 
 def optimizer_state(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
@@ -365,7 +376,7 @@ def save_training_checkpoint(
         shutil.rmtree(tmp, ignore_errors=True)
         raise UserError(f"{final}: could not write the checkpoint ({e.strerror or e}); earlier checkpoints are intact") from None
     if keep > 0:
-        for old in sorted(root.glob("step_*"))[:-keep]:
+        for old in step_checkpoints(out)[:-keep]:
             shutil.rmtree(old, ignore_errors=True)
     return final
 
@@ -520,7 +531,7 @@ def _data(opts: TrainOptions, config: Config, action_space: ActionSpace, dataset
         except UserError:
             val_loader = None  # a validation split with no pairs at all: train without validation
     used = sorted({r["id"] for r in train_records + val_records})
-    return train_loader, val_loader, cache, used, len(train_records), len(val_records)
+    return train_loader, val_loader, cache, used, len(train_records), val_records
 
 
 def train(
@@ -551,6 +562,7 @@ def train(
         raise UserError(f"{out} already holds a run (last checkpoint {latest.name}); pass --resume to continue it or choose another --out")
     start = 0
     init_vit = None  # where φ started, for the checkpoint's record
+    pretrained_on: set[int] | None = None  # the episode seeds φ was pretrained on, where its file lists them
     if opts.resume and latest is not None:
         model, saved, saved_space, extra, trainer_state, opt_tensors = load_training_checkpoint(latest, device)
         asked = opts.config.preset if opts.config is not None else opts.preset
@@ -564,6 +576,9 @@ def train(
             raise UserError(f"{latest}: trained with other action ranges than {opts.data}")
         if extra.get("data", {}).get("fingerprint") != fingerprint:
             raise UserError(f"{latest}: trained on another dataset than {opts.data} (fingerprint differs)")
+        for key in ("image_size", "control_hz"):  # the same episodes collected at another size or rate fingerprint alike
+            if key in extra.get("data", {}) and extra["data"][key] != dataset.meta.get(key):
+                raise UserError(f"{latest}: trained on data of {key} {extra['data'][key]}, and {opts.data} has {dataset.meta.get(key)}")
         policy = extra.get("policy", "vid2robot")
         if opts.policy is not None and opts.policy != policy:
             raise UserError(f"{latest}: a {policy!r} policy, not {opts.policy!r}; resume with --policy {policy} or leave it out")
@@ -573,6 +588,14 @@ def train(
         optimizer = make_optimizer(model, config.train)
         load_optimizer_state(optimizer, opt_tensors, trainer_state["optimizer"])
         init_vit = extra.get("init_vit")
+        if opts.init_vit is not None and _sha256(opts.init_vit) != (init_vit or {}).get("sha256"):
+            started = f"from {init_vit['path']}" if init_vit else "without --init-vit"
+            raise UserError(f"{latest}: its image encoder started {started}, not from {opts.init_vit}; resume without --init-vit")
+        saved_precision = trainer_state.get("precision")
+        if saved_precision is not None and saved_precision != precision:
+            console.print(f"[yellow]warning[/]: this run trained in {saved_precision} until step {trainer_state['step']} and continues in {precision}"
+                          + (" (what --precision auto picks on this machine)" if opts.precision == "auto" else "")
+                          + f": its numbers from here differ from an uninterrupted run's; --precision {saved_precision} keeps it")
         console.print(f"resuming [b]{escape(str(out))}[/] from {latest.name}")
     else:
         config = requested_config(opts)
@@ -586,6 +609,7 @@ def train(
 
             load_vit_weights(model.image_encoder, opts.init_vit)
             init_vit = {"path": str(Path(opts.init_vit).resolve()), "sha256": _sha256(opts.init_vit)}
+            pretrained_on = _pretrained_episode_seeds(opts.init_vit)
         model.to(device)
         optimizer = make_optimizer(model, config.train)
     t = config.train
@@ -593,7 +617,14 @@ def train(
         console.print(f"{out}: already trained for {start} of {t.steps} steps", markup=False)
         return TrainResult("finished", start, latest, {})
 
-    train_loader, val_loader, cache, used_ids, n_train, n_val = _data(opts, config, action_space, dataset, dist_info)
+    train_loader, val_loader, cache, used_ids, n_train, val_records = _data(opts, config, action_space, dataset, dist_info)
+    n_val = len(val_records)
+    if start == 0 and init_vit is not None and pretrained_on is not None:
+        seen = sum(r["seed"] in pretrained_on for r in val_records)
+        init_vit["validation_episodes_seen"] = seen  # recorded, so that the run's validation numbers can be read for what they are
+        if seen:
+            console.print(f"[yellow]warning[/]: the image encoder was pretrained on {seen} of the {n_val} validation episodes "
+                          f"(another dataset or --seed than its pretraining's): validation loss and accuracy are optimistic there")
     _warm_cache(cache, used_ids, dist_info, console)
 
     net: nn.Module = model
@@ -611,7 +642,7 @@ def train(
                              "image_size": dataset.meta.get("image_size"), "control_hz": dataset.meta.get("control_hz")}}
     if init_vit is not None:
         policy_extra["init_vit"] = init_vit
-    trainer_base = {"seed": opts.seed, "rng": "torch reseeded before each step from (seed, step, rank); data drawn from (seed, step)"}
+    trainer_base = {"seed": opts.seed, "precision": precision, "rng": "torch reseeded before each step from (seed, step, rank); data drawn from (seed, step)"}
 
     def checkpoint(step: int) -> Path | None:
         if not dist_info.is_main:
@@ -718,8 +749,23 @@ def _warm_cache(cache: FrameCache, ids: list[str], dist_info: Dist, console) -> 
 def _sha256(path: Path) -> str:
     import hashlib
 
+    if not Path(path).is_file():
+        raise UserError(f"--init-vit {path}: no such file")
     with open(path, "rb") as f:
         return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _pretrained_episode_seeds(path: Path) -> set[int] | None:
+    """The seeds of the episodes ``v2r pretrain`` trained these weights on; None for other weights, or older files."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as f:
+        meta = (f.metadata() or {}).get("v2r")
+    try:
+        seeds = json.loads(meta).get("train_episode_seeds") if meta else None
+    except (json.JSONDecodeError, AttributeError):
+        return None
+    return set(seeds) if isinstance(seeds, list) else None
 
 
 def step_progress(console):
