@@ -95,3 +95,86 @@ def test_cli_reports_a_dataset_without_classes_in_one_line(tmp_path):
     result = CliRunner().invoke(app, ["pretrain", "--data", str(data), "--out", str(tmp_path / "vit.safetensors")])
     assert result.exit_code == 2 and "no per-pixel classes" in result.output and "Traceback" not in result.output
     assert not (tmp_path / "vit.safetensors").exists()
+
+
+def _stop_at(n):
+    def on_step(step):
+        if step == n:
+            raise KeyboardInterrupt
+    return on_step
+
+
+def _metadata(path) -> dict:
+    import json
+
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as f:
+        return json.loads(f.metadata()["v2r"])
+
+
+def test_pretrain_makes_the_out_directory_before_its_first_resume_state(tmp_path):
+    from v2r.pretrain import resume_path
+
+    data = make_segmented_dataset(tmp_path / "data", episodes=4, length=4)
+    out = tmp_path / "new" / "dir" / "vit.safetensors"
+    with pytest.raises(KeyboardInterrupt):  # the state is saved at step 1, before the run would end
+        pretrain(PretrainOptions(data=data, out=out, steps=3, batch_size=4, val_every=1), on_step=_stop_at(1))
+    assert resume_path(out).exists() and not out.exists()
+
+
+def test_a_resume_compares_precision_as_given_not_as_resolved(tmp_path, monkeypatch):
+    import v2r.train
+
+    data = make_segmented_dataset(tmp_path / "data", episodes=4, length=4)
+    opts = dict(data=data, out=tmp_path / "vit.safetensors", steps=2, batch_size=4, val_every=1)
+    monkeypatch.setattr(v2r.train, "native_bf16", lambda device: False)  # auto → fp32 here
+    with pytest.raises(KeyboardInterrupt):
+        pretrain(PretrainOptions(**opts), on_step=_stop_at(1))
+    # an explicit value that is not the one given names both
+    with pytest.raises(UserError, match="precision: 'auto' there, 'bf16' now"):
+        pretrain(PretrainOptions(**opts, precision="bf16"))
+    monkeypatch.setattr(v2r.train, "native_bf16", lambda device: True)  # the same command where auto → bf16
+    pretrain(PretrainOptions(**opts))
+    assert _metadata(opts["out"])["options"]["precision"] == "bf16"  # the encoder records what it trained at
+
+
+def test_a_resume_refuses_a_changed_dataset_at_the_same_path(tmp_path):
+    data = make_segmented_dataset(tmp_path / "data", episodes=4, length=4)
+    opts = dict(data=data, out=tmp_path / "vit.safetensors", steps=3, batch_size=4, val_every=1)
+    with pytest.raises(KeyboardInterrupt):
+        pretrain(PretrainOptions(**opts), on_step=_stop_at(1))
+    make_segmented_dataset(data, episodes=5, length=4)  # one more episode, same --data
+    with pytest.raises(UserError, match="another dataset") as e:
+        pretrain(PretrainOptions(**opts))
+    assert "\n" not in str(e.value)
+
+
+def test_pretrain_refuses_bad_sizes_before_reading_the_dataset(tmp_path):
+    missing = tmp_path / "no-dataset"  # loading it would fail with another message
+    for sizes in ({"image_size": 100, "patch_size": 8}, {"patch_size": 0}, {"image_size": 0}, {"patch_size": 6}):
+        with pytest.raises(UserError, match="multiple of --patch-size") as e:
+            pretrain(PretrainOptions(data=missing, out=tmp_path / "vit.safetensors", steps=1, **sizes))
+        assert "\n" not in str(e.value)
+
+
+def test_pretrain_refuses_an_empty_training_split_in_one_line(tmp_path):
+    (tmp_path / "data").mkdir()
+    data = make_segmented_dataset(tmp_path / "data", episodes=0)
+    out = tmp_path / "new" / "vit.safetensors"
+    with pytest.raises(UserError, match="no episodes to pretrain on") as e:
+        pretrain(PretrainOptions(data=data, out=out, steps=1))
+    assert "\n" not in str(e.value) and not out.parent.exists()
+
+
+def test_the_encoder_records_the_seeds_of_its_training_episodes(tmp_path):
+    from v2r.data.episodes import load_dataset
+    from v2r.data.sampling import split_episodes
+
+    data = make_segmented_dataset(tmp_path / "data", episodes=8, length=3)
+    out = tmp_path / "vit.safetensors"
+    pretrain(PretrainOptions(data=data, out=out, steps=1, batch_size=4, seed=3))
+    train, val = split_episodes(load_dataset(data).records, val_fraction=get_preset("tiny").train.val_fraction, seed=3)
+    seeds = _metadata(out)["train_episode_seeds"]
+    assert val and seeds == sorted(r["seed"] for r in train)
+    assert not set(seeds) & {r["seed"] for r in val}

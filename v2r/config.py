@@ -179,6 +179,16 @@ class Config:
         )
 
 
+def check_patch_grid(m: ModelConfig) -> None:
+    """A UserError unless ``m``'s frames cut into whole patches and a patch into whole conv-stem strides."""
+    from v2r.errors import UserError
+
+    stride = 2**m.conv_stem_layers
+    if m.image_size < 1 or m.patch_size < 1 or m.image_size % m.patch_size or m.patch_size % stride:
+        raise UserError(f"--image-size {m.image_size} must be a multiple of --patch-size {m.patch_size}, "
+                        f"and the patch size a multiple of the conv stem's stride {stride}")
+
+
 def _same_kind(value, default) -> bool:
     if isinstance(default, bool) or isinstance(value, bool):
         return isinstance(value, bool) and isinstance(default, bool)

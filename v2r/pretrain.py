@@ -12,10 +12,12 @@ This trains φ alone, one frame at a time, on two things the simulator knows abo
   standardised, a mean squared error on an attention-pooled read-out.
 
 Only φ runs, on single frames: the ``tiny`` encoder pretrains at ~420 frames/s on 2 cores, so it sees each of
-``data/paper9``'s 36k training frames about 8 times in 12 minutes. Only the policy's training split is used (the same split
-as ``v2r train`` with the same ``--seed``), so the policy's validation episodes stay unseen. The result is a
-safetensors file of φ alone in timm names, which ``v2r train --init-vit`` loads like any pretrained ViT; the
-two heads are dropped.
+``data/paper9``'s 36k training frames about 8 times in 12 minutes. Only the training split of ``--data`` is used (the
+split ``v2r train`` makes with the same ``--seed``): the policy's validation episodes stay unseen only when the policy
+trains on the same dataset with the same ``--seed``. The output records the ``seed`` of every episode it trained on
+(``train_episode_seeds`` in its metadata), and ``v2r train --init-vit`` reports how many of its own validation
+episodes are among them otherwise. The result is a safetensors file of φ alone in timm names, which
+``v2r train --init-vit`` loads like any pretrained ViT; the two heads are dropped.
 """
 
 from __future__ import annotations
@@ -34,10 +36,10 @@ import torch.nn.functional as F
 from rich.markup import escape
 from torch import nn
 
-from v2r.config import Config, get_preset
+from v2r.config import Config, check_patch_grid, get_preset
 from v2r.data.augment import VideoAugment
 from v2r.data.episodes import DatasetError, load_dataset
-from v2r.data.loader import FrameCache
+from v2r.data.loader import FrameCache, dataset_fingerprint
 from v2r.data.sampling import split_episodes
 from v2r.errors import UserError
 from v2r.model.layers import AttentionPool, images_from_frames
@@ -172,39 +174,63 @@ def resume_path(out: Path) -> Path:
     return out.with_name(f".{out.name}.resume")
 
 
-def _save_state(path: Path, model: nn.Module, optimizer, step: int, opts: PretrainOptions, history: list) -> None:
+def _save_state(path: Path, model: nn.Module, optimizer, step: int, opts: PretrainOptions, fingerprint: str,
+                history: list) -> None:
     from safetensors.torch import save_file
 
     from v2r.train import optimizer_state
 
     tensors, rest = optimizer_state(optimizer)
     tensors.update({f"model.{k}": v.detach().contiguous() for k, v in model.state_dict().items()})
-    meta = {"step": step, "options": _resumable(opts), "optimizer": rest, "history": history}
+    meta = {"step": step, "options": _resumable(opts), "data_fingerprint": fingerprint, "optimizer": rest, "history": history}
     tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
     save_file(tensors, str(tmp), metadata={"v2r": json.dumps(meta)})
     os.replace(tmp, path)
 
 
 def _resumable(opts: PretrainOptions) -> dict:
-    """The options a resumed run must share with the one it continues."""
+    """The options a resumed run must share with the one it continues, as given (``precision`` "auto", not what
+    it resolved to: the same command resumes on a machine where auto picks otherwise)."""
     return {k: str(v) for k, v in dataclasses.asdict(opts).items() if k not in ("out", "val_every")}
 
 
-def _load_state(path: Path, model: nn.Module, optimizer, opts: PretrainOptions) -> tuple[int, list]:
+def _read_state(path: Path, tensors: bool) -> tuple[dict, dict]:
     from safetensors import safe_open
-
-    from v2r.train import load_optimizer_state
 
     try:
         with safe_open(str(path), "pt") as f:
             meta = json.loads(f.metadata()["v2r"])
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
+            weights = {k: f.get_tensor(k) for k in f.keys()} if tensors else {}
+        if not isinstance(meta.get("options"), dict) or not isinstance(meta.get("step"), int):
+            raise ValueError("no step or options recorded")
     except Exception as e:  # safetensors and json raise several types for a damaged file
         raise UserError(f"{path}: an unreadable unfinished run ({e}); delete it to start again") from None
-    if meta["options"] != _resumable(opts):
-        differ = sorted(k for k in meta["options"] if meta["options"][k] != _resumable(opts).get(k))
-        raise UserError(f"{path}: an unfinished run with other options ({', '.join(differ)}); rerun it with the same "
+    return meta, weights
+
+
+def _check_state(path: Path, opts: PretrainOptions, precision: str, fingerprint: str) -> None:
+    """Refuse to continue an unfinished run made with other options or from another dataset (before the frames
+    are read). ``precision`` is what ``opts.precision`` resolves to here: a state file written before the options
+    were kept as given holds the resolved value, which matches ``auto`` where auto resolves to it."""
+    meta, _ = _read_state(path, tensors=False)
+    saved, now = dict(meta["options"]), _resumable(opts)
+    if opts.precision == "auto" and saved.get("precision") == precision:
+        saved["precision"] = "auto"
+    differ = sorted(k for k in saved.keys() | now.keys() if saved.get(k) != now.get(k))
+    if differ:
+        shown = ", ".join(f"{k}: {saved.get(k)!r} there, {now.get(k)!r} now" for k in differ)
+        raise UserError(f"{path}: an unfinished run with other options ({shown}); rerun it with the same "
                         "options, or delete the file to start again")
+    if meta.get("data_fingerprint", fingerprint) != fingerprint:  # absent in a state file from before it was kept
+        raise UserError(f"{path}: an unfinished run on another dataset than {opts.data} (fingerprint "
+                        f"{meta['data_fingerprint']} there, {fingerprint} now); delete the file to start again")
+
+
+def _load_state(path: Path, model: nn.Module, optimizer) -> tuple[int, list]:
+    """Load what ``_save_state`` wrote (after ``_check_state`` accepted it)."""
+    from v2r.train import load_optimizer_state
+
+    meta, tensors = _read_state(path, tensors=True)
     model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
     load_optimizer_state(optimizer, {k: v for k, v in tensors.items() if k.startswith("optimizer.")}, meta["optimizer"])
     return int(meta["step"]), meta["history"]
@@ -222,8 +248,8 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
     from v2r.train import autocast_context, learning_rate, make_optimizer, resolve_precision, step_progress
 
     console = console or Console()
-    # recorded resolved, so the encoder's metadata says what it trained at
-    opts = dataclasses.replace(opts, precision=resolve_precision(opts.precision, torch.device("cpu"), console))
+    # compared as given on resume; recorded resolved in the encoder's metadata, so it says what it trained at
+    precision = resolve_precision(opts.precision, torch.device("cpu"), console)
     out = Path(opts.out)
     if out.suffix != ".safetensors":
         raise UserError(f"--out {out}: give a .safetensors file name (what `v2r train --init-vit` takes)")
@@ -236,6 +262,7 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
     if model_changes:
         config = config.replace(model=model_changes)
     m = config.model
+    check_patch_grid(m)  # before any frame is read
     grid = m.image_size // m.patch_size
     dataset = load_dataset(opts.data)
     names = dataset.meta.get("scene_classes")
@@ -243,24 +270,33 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
         raise DatasetError(f"{opts.data}: has no per-pixel classes (collect it again with this version of `v2r collect`)")
     object_from = names.index("human hand") + 1
     train_records, val_records = split_episodes(dataset.records, val_fraction=config.train.val_fraction, seed=opts.seed)
+    if not train_records:
+        raise UserError(f"{opts.data}: no episodes to pretrain on (its training split with --seed {opts.seed} is empty; "
+                        f"{len(dataset.records)} episodes in all, evaluation episodes are never trained on)")
+    fingerprint = dataset_fingerprint(dataset)
+    state = resume_path(out)
+    if state.exists():
+        _check_state(state, opts, precision, fingerprint)
     cache = FrameCache(dataset, m.image_size)
     with step_progress(console) as bar:
         task = bar.add_task("frames", total=len(train_records) + len(val_records), info="reading frames and classes")
         train_data = _gather(dataset, train_records, cache, grid, len(names), lambda: bar.advance(task))
         val_data = _gather(dataset, val_records, cache, grid, len(names), lambda: bar.advance(task))
+    if not len(train_data.frames):
+        raise UserError(f"{opts.data}: its {len(train_records)} training episodes have no frames")
     mean, std = train_data.proprio.mean(0), train_data.proprio.std(0) + 1e-6
-    console.print(f"pretraining φ ({m.image_size} px, patch {m.patch_size}, {opts.precision}) on {len(train_data.frames):,} frames of "
+    console.print(f"pretraining φ ({m.image_size} px, patch {m.patch_size}, {precision}) on {len(train_data.frames):,} frames of "
                   f"{len(train_records)} episodes; validation {len(val_data.frames):,} frames of {len(val_records)}")
 
     torch.manual_seed(opts.seed)
     model = EncoderPretrainer(config, len(names))
     t = dataclasses.replace(config.train, steps=opts.steps, lr=opts.lr, final_lr=opts.lr / 50, warmup_steps=opts.warmup_steps)
     optimizer = make_optimizer(model, t)
-    autocast = autocast_context(torch.device("cpu"), opts.precision)
-    state = resume_path(out)
+    autocast = autocast_context(torch.device("cpu"), precision)
+    out.parent.mkdir(parents=True, exist_ok=True)  # the resume state is saved beside out from the first validation
     start, history = 0, []
     if state.exists():
-        start, history = _load_state(state, model, optimizer, opts)
+        start, history = _load_state(state, model, optimizer)
         console.print(f"resuming from step {start} ({state})")
     t0 = time.perf_counter()
     with step_progress(console) as bar:
@@ -286,13 +322,16 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
                                  f"position error {v['position_error_mm']:.1f} mm, closedness error {v['closedness_error']:.3f}; " if v else "")
                               + f"{rate:.0f} frames/s")
                 if step + 1 < opts.steps:
-                    _save_state(state, model, optimizer, step + 1, opts, history)
+                    _save_state(state, model, optimizer, step + 1, opts, fingerprint, history)
             if on_step is not None:
                 on_step(step + 1)
+    options = {k: str(v) for k, v in dataclasses.asdict(dataclasses.replace(opts, precision=precision)).items()}
     metadata = {"v2r": json.dumps({"what": "v2r pretrain image encoder", "data": str(opts.data), "preset": config.preset,
-                                   "model": dataclasses.asdict(m), "options": {k: str(v) for k, v in dataclasses.asdict(opts).items()},
-                                   "scene_classes": names, "history": history})}
-    out.parent.mkdir(parents=True, exist_ok=True)
+                                   "model": dataclasses.asdict(m), "options": options, "scene_classes": names,
+                                   "data_fingerprint": fingerprint,
+                                   # so that `v2r train --init-vit` can tell which of its validation episodes φ saw
+                                   "train_episode_seeds": sorted(int(r["seed"]) for r in train_records),
+                                   "history": history})}
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
     save_file({k: v.detach().float().contiguous() for k, v in model.encoder.state_dict().items()}, str(tmp), metadata=metadata)
     os.replace(tmp, out)

@@ -39,7 +39,7 @@ from rich.markup import escape
 from torch import nn
 
 from v2r.actions import ActionSpace
-from v2r.config import Config, TrainConfig, get_preset
+from v2r.config import Config, TrainConfig, check_patch_grid, get_preset
 from v2r.data.episodes import Dataset, load_dataset, write_json_atomic
 from v2r.data.loader import VAL_STREAM, BatchBuilder, FrameCache, PairedLoader, dataset_fingerprint
 from v2r.data.sampling import PairSampler, is_eval_episode, parse_mixture, split_episodes
@@ -120,13 +120,10 @@ def requested_config(opts: TrainOptions, base: Config | None = None) -> Config:
     if model:
         config = config.replace(model=model)
         m = config.model
-        stride = 2**m.conv_stem_layers
         for name in ("state_frames", "fusion_depth", "decoder_depth"):
             if getattr(m, name) < 1:
                 raise UserError(f"--{name.replace('_', '-')} must be ≥ 1, got {getattr(m, name)}")
-        if m.image_size < 1 or m.patch_size < 1 or m.image_size % m.patch_size or m.patch_size % stride:
-            raise UserError(f"--image-size {m.image_size} must be a multiple of --patch-size {m.patch_size}, "
-                            f"and the patch size a multiple of the conv stem's stride {stride}")
+        check_patch_grid(m)
     if opts.policy == "bcz" and base is None and opts.config is None:
         # BC-Z trains with its own published optimiser unless the command line says otherwise, and samples
         # timesteps uniformly: it has no terminate action, so there is no final step to learn.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,7 @@ def make_dataset(
     rng = np.random.default_rng(seed)
     space = ActionSpace()
     scene = 0
+    index = itertools.count()  # as `v2r collect` numbers its episodes
     for ti, task in enumerate(tasks):
         tint = np.array([40 * ti, 255 - 40 * ti, 120], dtype=np.int16)
         slug = task.replace(" ", "_")
@@ -44,7 +46,7 @@ def make_dataset(
             record = {
                 "id": eid, "task": task, "verb": task.split()[0], "instruction": task, "embodiment": embodiment,
                 "source": source, "seed": int(rng.integers(1 << 30)), "scene_seed": scene_seed, "success": True,
-                "length": n, **extra,
+                "length": n, "index": next(index), **extra,
             }
             write_episode(root, record, frames, actions, np.zeros((n, 9), np.float32), fps=5)
 
