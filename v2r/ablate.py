@@ -61,7 +61,8 @@ def run_ablation(
         if result.status == "interrupted":
             raise KeyboardInterrupt
         checkpoints[name] = str(run / "checkpoints" / "last")
-    recipe = {name: _recipe(read_checkpoint_meta(path)) for name, path in checkpoints.items()}
+    metas = {name: read_checkpoint_meta(path) for name, path in checkpoints.items()}
+    recipe = {name: _recipe(meta) for name, meta in metas.items()}
     for name in names[1:]:
         differ = [k for k in recipe["full"] if recipe[name][k] != recipe["full"][k]]
         if differ:  # e.g. a variant resumed from a run trained for more steps, or from other encoder weights
@@ -88,7 +89,7 @@ def run_ablation(
     return {
         "protocol": {"data": str(data), "preset": config.preset if config else preset, "steps": trained["step"], "batch_size": trained["train"]["batch_size"],
                      "warmup_steps": trained["train"]["warmup_steps"], "mixture": trained["train"]["mixture"], "seed": seed, "evaluators": evaluators,
-                     "init_vit": trained["init_vit"], "state_frames": trained["model"]["state_frames"],
+                     "init_vit": metas["full"].get("init_vit"), "state_frames": trained["model"]["state_frames"],
                      "trials": trials, "prompts": report["protocol"]["sources"], "suite": "paper9", "tasks": tasks or "all 9",
                      "decoding": decoding},
         "variants": rows,
@@ -97,11 +98,15 @@ def run_ablation(
     }
 
 
+BOOKKEEPING = ("log_every", "val_every", "val_batches", "checkpoint_every")  # how a run reported itself, not how it trained
+
+
 def _recipe(meta: dict) -> dict:
     """What two variants of one ablation must share: everything they were trained with but the losses."""
     c = meta["config"]
-    return {"step": meta.get("step"), "data": meta.get("data", {}).get("fingerprint"), "init_vit": meta.get("init_vit"),
-            "model": c["model"], "train": c["train"], "augment": c["augment"]}
+    return {"step": meta.get("step"), "data": meta.get("data", {}).get("fingerprint"),
+            "init_vit": (meta.get("init_vit") or {}).get("sha256"), "model": c["model"],
+            "train": {k: v for k, v in c["train"].items() if k not in BOOKKEEPING}, "augment": c["augment"]}
 
 
 def print_ablation(report: dict, console) -> None:
