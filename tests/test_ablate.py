@@ -9,7 +9,7 @@ from rich.console import Console
 sys.path.insert(0, str(Path(__file__).parent / "data"))
 from model_utils import MICRO  # noqa: E402
 from synthetic import make_dataset  # noqa: E402
-from v2r.ablate import ablation_chart, print_ablation, run_ablation  # noqa: E402
+from v2r.ablate import ablation_chart, evaluator_std, print_ablation, run_ablation  # noqa: E402
 from v2r.checkpoint import read_checkpoint_meta  # noqa: E402
 from v2r.errors import UserError  # noqa: E402
 
@@ -55,6 +55,12 @@ def test_ablation_trains_each_variant_and_compares_them(tmp_path):
     assert "no-aux" in text and "±" in text
     ablation_chart(report, tmp_path / "abl.png")
     assert (tmp_path / "abl.png").stat().st_size > 1000
+
+
+def test_spread_over_evaluators_is_the_sample_std():
+    # the shipped full model's three evaluators: the population std (ddof 0) would read 7.9 points
+    assert evaluator_std([1 / 6, 2 / 6, 1 / 6]) == pytest.approx(0.0962, abs=1e-4)
+    assert evaluator_std([0.5]) == 0.0
 
 
 def test_unknown_variant():

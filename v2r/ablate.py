@@ -81,7 +81,7 @@ def run_ablation(
             per_evaluator[name].append(float(np.mean(rs)))
             rollouts[name] += len(rs)
     rows = [
-        {"variant": n, "losses_off": list(VARIANTS[n]), "mean": float(np.mean(v)), "std": float(np.std(v)), "per_evaluator": v,
+        {"variant": n, "losses_off": list(VARIANTS[n]), "mean": float(np.mean(v)), "std": evaluator_std(v), "per_evaluator": v,
          "rollouts": rollouts[n]}
         for n, v in per_evaluator.items()
     ]
@@ -96,6 +96,11 @@ def run_ablation(
         "checkpoints": checkpoints,
         "tables": reports,
     }
+
+
+def evaluator_std(per_evaluator: list[float]) -> float:
+    """The sample standard deviation (ddof 1): with three evaluators, as in Fig. 8, the population one reads 18% low."""
+    return float(np.std(per_evaluator, ddof=1)) if len(per_evaluator) > 1 else 0.0
 
 
 BOOKKEEPING = ("log_every", "val_every", "val_batches", "checkpoint_every")  # how a run reported itself, not how it trained
