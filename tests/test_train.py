@@ -326,6 +326,30 @@ def test_validation_episodes_the_encoder_was_pretrained_on_are_counted(data, tmp
     assert seen > 0 and f"pretrained on {seen} of the {seen} validation episodes" in console.export_text()
 
 
+def test_episodes_on_disk_that_the_index_does_not_list_are_warned_about(data, tmp_path):
+    """What a collect killed by SIGKILL leaves: whole episodes that index.json does not list (yet)."""
+    import shutil
+
+    from rich.console import Console
+
+    from v2r.data.episodes import load_dataset
+
+    copy = tmp_path / "data"
+    shutil.copytree(data, copy, ignore=shutil.ignore_patterns("cache"))
+    assert load_dataset(copy).index_warning() is None
+    first = load_dataset(copy).records[0]["id"]
+    extra = copy / "episodes" / f"{first}-unlisted"
+    shutil.copytree(copy / "episodes" / first, extra)
+    shutil.copytree(copy / "episodes" / first, copy / "episodes" / ".tmp-half-written")  # a write in progress
+    record = json.loads((extra / "episode.json").read_text())
+    (extra / "episode.json").write_text(json.dumps({**record, "id": extra.name}))
+    dataset = load_dataset(copy)
+    assert dataset.unindexed == 1 and extra.name not in dataset.by_id
+    console = Console(record=True, width=300)
+    train(_opts(copy, tmp_path / "run", steps=1), console)
+    assert "index.json does not list 1 of the whole episodes on disk" in console.export_text()
+
+
 def test_a_dataset_with_evaluation_seeds_is_refused(data, tmp_path):
     import shutil
 

@@ -20,6 +20,7 @@ from torch import nn
 from v2r.actions import ActionSpace
 from v2r.config import Config
 from v2r.errors import UserError
+from v2r.files import fsync_path, fsync_tree
 
 FORMAT = "v2r-checkpoint/1"
 
@@ -79,6 +80,7 @@ def save_checkpoint(
             **(extra or {}),
         }
         (tmp / "config.json").write_text(json.dumps(meta, indent=1))
+        fsync_tree(tmp)  # before the rename that publishes it
         if path.exists():
             for f in path.iterdir():  # keep e.g. trainer state written beside the model
                 if not (tmp / f.name).exists():
@@ -93,6 +95,7 @@ def save_checkpoint(
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.rename(tmp, path)
+        fsync_path(path.parent)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return path

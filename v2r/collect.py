@@ -32,8 +32,9 @@ from typing import Callable
 import numpy as np
 
 from v2r.actions import ActionSpace
-from v2r.data.episodes import episode_exists, scan_records, write_episode, write_index, write_json_atomic
+from v2r.data.episodes import episode_exists, scan_records, write_episode, write_index
 from v2r.errors import UserError
+from v2r.files import write_json_atomic
 
 EMBODIMENT_MODES = ("robot", "human", "both")
 CONTROL_HZ = 5.0

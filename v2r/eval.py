@@ -322,6 +322,6 @@ def bar_chart(report: dict, path: str | Path) -> None:
 
 
 def write_report(report: dict, path: str | Path) -> None:
-    from v2r.data.episodes import write_json_atomic
+    from v2r.files import write_json_atomic
 
     write_json_atomic(path, report)

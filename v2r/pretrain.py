@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,8 +41,9 @@ from v2r.data.episodes import DatasetError, load_dataset
 from v2r.data.loader import FrameCache, dataset_fingerprint
 from v2r.data.sampling import split_episodes
 from v2r.errors import UserError
+from v2r.files import atomic_file
 from v2r.model.layers import AttentionPool, images_from_frames
-from v2r.model.vit import ViT, image_encoder
+from v2r.model.vit import image_encoder
 
 PROPRIO_TARGETS = (0, 1, 2, 7)  # x, y, z, closedness of the dataset's proprio layout
 
@@ -183,9 +183,8 @@ def _save_state(path: Path, model: nn.Module, optimizer, step: int, opts: Pretra
     tensors, rest = optimizer_state(optimizer)
     tensors.update({f"model.{k}": v.detach().contiguous() for k, v in model.state_dict().items()})
     meta = {"step": step, "options": _resumable(opts), "data_fingerprint": fingerprint, "optimizer": rest, "history": history}
-    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
-    save_file(tensors, str(tmp), metadata={"v2r": json.dumps(meta)})
-    os.replace(tmp, path)
+    with atomic_file(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"v2r": json.dumps(meta)})
 
 
 def _resumable(opts: PretrainOptions) -> dict:
@@ -265,6 +264,8 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
     check_patch_grid(m)  # before any frame is read
     grid = m.image_size // m.patch_size
     dataset = load_dataset(opts.data)
+    if warning := dataset.index_warning():
+        console.print(f"[yellow]warning[/]: {escape(warning)}")
     names = dataset.meta.get("scene_classes")
     if not names:
         raise DatasetError(f"{opts.data}: has no per-pixel classes (collect it again with this version of `v2r collect`)")
@@ -332,9 +333,8 @@ def pretrain(opts: PretrainOptions, console=None, on_step=None) -> dict:
                                    # so that `v2r train --init-vit` can tell which of its validation episodes φ saw
                                    "train_episode_seeds": sorted(int(r["seed"]) for r in train_records),
                                    "history": history})}
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    save_file({k: v.detach().float().contiguous() for k, v in model.encoder.state_dict().items()}, str(tmp), metadata=metadata)
-    os.replace(tmp, out)
+    with atomic_file(out) as tmp:
+        save_file({k: v.detach().float().contiguous() for k, v in model.encoder.state_dict().items()}, str(tmp), metadata=metadata)
     state.unlink(missing_ok=True)
     console.print(f"wrote [b]{escape(str(out))}[/] ({time.perf_counter() - t0:.0f} s); train with `v2r train --init-vit {escape(str(out))}`")
     return history[-1] if history else {}

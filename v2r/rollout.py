@@ -213,7 +213,7 @@ def rollout_video_frames(prompts: list[np.ndarray], result: RolloutResult, panel
 def write_rollout(out_dir: str | Path, prompts: list[np.ndarray], result: RolloutResult, fps: float, extra: dict | None = None) -> dict:
     """``out_dir/rollout.mp4``, ``out_dir/frames.png`` (six evenly spaced frames of it, to see at a glance) and
     ``out_dir/result.json``, each written atomically → the JSON written."""
-    from v2r.data.episodes import write_json_atomic
+    from v2r.files import write_json_atomic
     from v2r.data.prompt import contact_sheet
     from v2r.data.video import write_video
 

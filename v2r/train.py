@@ -40,10 +40,11 @@ from torch import nn
 
 from v2r.actions import ActionSpace
 from v2r.config import Config, TrainConfig, check_patch_grid, get_preset
-from v2r.data.episodes import Dataset, load_dataset, write_json_atomic
+from v2r.data.episodes import Dataset, load_dataset
 from v2r.data.loader import VAL_STREAM, BatchBuilder, FrameCache, PairedLoader, dataset_fingerprint
 from v2r.data.sampling import PairSampler, is_eval_episode, parse_mixture, split_episodes
 from v2r.errors import UserError
+from v2r.files import atomic_file, fsync_path, fsync_tree, write_json_atomic
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -362,6 +363,7 @@ def save_training_checkpoint(
         tensors, rest = optimizer_state(optimizer)
         save_file(tensors, str(tmp / "trainer.safetensors"))
         write_json_atomic(tmp / "trainer.json", {"format": TRAINER_FORMAT, **trainer, "optimizer": rest})
+        fsync_tree(tmp)
         if final.exists():  # e.g. Ctrl-C right after a periodic checkpoint of the same step
             shutil.rmtree(final)
         os.rename(tmp, final)
@@ -369,6 +371,7 @@ def save_training_checkpoint(
         link.unlink(missing_ok=True)
         os.symlink(final.name, link)
         os.replace(link, root / "last")
+        fsync_path(root)
     except OSError as e:
         shutil.rmtree(tmp, ignore_errors=True)
         raise UserError(f"{final}: could not write the checkpoint ({e.strerror or e}); earlier checkpoints are intact") from None
@@ -418,9 +421,8 @@ class MetricsLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if resume_step is not None and self.path.is_file():
             kept = [line for line in self.path.read_text().splitlines() if line.strip() and json.loads(line)["step"] <= resume_step]
-            tmp = self.path.with_name(f".{self.path.name}.tmp{os.getpid()}")
-            tmp.write_text("".join(line + "\n" for line in kept))
-            os.replace(tmp, self.path)
+            with atomic_file(self.path) as tmp:
+                tmp.write_text("".join(line + "\n" for line in kept))
         elif resume_step is None:
             self.path.unlink(missing_ok=True)
         self.file = open(self.path, "a")
@@ -551,6 +553,8 @@ def train(
     if opts.keep_checkpoints < 0:
         raise UserError(f"--keep-checkpoints must be ≥ 0 (0 keeps all), got {opts.keep_checkpoints}")
     dataset = load_dataset(opts.data)
+    if warning := dataset.index_warning():
+        console.print(f"[yellow]warning[/]: {escape(warning)}")
     action_space = ActionSpace.from_dict(dataset.meta["action_space"])
     fingerprint = dataset_fingerprint(dataset)
 

@@ -14,8 +14,9 @@ mode = terminate. A record holds at least: ``id, task, verb, instruction, embodi
 ``source`` (robot | hindsight | colocated), ``seed``, ``scene_seed``, ``success``, ``milestones``, ``length``;
 co-located human episodes also hold ``colocated_with`` (the robot episode id whose scene they share).
 
-Every write is atomic: an episode is built in a hidden temporary directory and renamed into place, and
-``index.json`` is written to a temporary name and renamed, so an interrupted ``collect`` leaves a valid dataset.
+Every write is atomic and flushed to disk (``v2r.files``): an episode is built in a hidden temporary directory and
+renamed into place, and ``index.json`` is written to a temporary name and renamed, so an interrupted ``collect``
+leaves a valid dataset.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import numpy as np
 
 from v2r.data.video import write_video
 from v2r.errors import UserError
+from v2r.files import fsync_path, fsync_tree, write_json_atomic
 
 FORMAT = "v2r-dataset/1"
 REQUIRED_FIELDS = ("id", "task", "verb", "instruction", "embodiment", "source", "seed", "scene_seed", "success", "length")
@@ -37,26 +39,6 @@ REQUIRED_FIELDS = ("id", "task", "verb", "instruction", "embodiment", "source", 
 
 class DatasetError(UserError):
     """A dataset that is missing, partial or malformed; the message names the path."""
-
-
-def write_json_atomic(path: str | os.PathLike, obj) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, default=_jsonable)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _jsonable(o):
-    """numpy scalars and arrays, as JSON (simulator results are full of them)."""
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
 
 
 def episode_dir(root: str | os.PathLike, episode_id: str) -> Path:
@@ -96,8 +78,10 @@ def write_episode(
         if classes is not None:
             np.savez_compressed(tmp / "classes.npz", classes=np.asarray(classes, np.uint8))
         write_json_atomic(tmp / "episode.json", record)
+        fsync_tree(tmp)
         shutil.rmtree(final, ignore_errors=True)  # a partial leftover without episode.json
         os.rename(tmp, final)
+        fsync_path(final.parent)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -152,6 +136,15 @@ class Dataset:
     root: Path
     meta: dict
     records: list[dict]
+    unindexed: int = 0  # whole episodes on disk that index.json does not list: a collect was killed, or still runs
+
+    def index_warning(self) -> str | None:
+        """What to tell a user whose run would miss episodes on disk, or None."""
+        if not self.unindexed:
+            return None
+        return (f"{self.root}: index.json does not list {self.unindexed} of the whole episodes on disk (a `v2r collect` "
+                f"was killed, or is still running); this run uses the {len(self.records)} listed. Rerun the same "
+                "`v2r collect` to index them")
 
     @property
     def by_id(self) -> dict[str, dict]:
@@ -196,4 +189,10 @@ def load_dataset(root: str | os.PathLike) -> Dataset:
         for name in ("video.mp4", "data.npz", "episode.json"):
             if not (d / name).is_file():
                 raise DatasetError(f"{d / name}: missing (dataset is partial; rerun the same `v2r collect` to finish it)")
-    return Dataset(root=root, meta=index, records=records)
+    listed = {r["id"] for r in records}
+    unindexed = 0
+    if (root / "episodes").is_dir():
+        with os.scandir(root / "episodes") as entries:
+            unindexed = sum(1 for e in entries if e.name not in listed and not e.name.startswith(".")
+                            and os.path.isfile(os.path.join(e.path, "episode.json")))
+    return Dataset(root=root, meta=index, records=records, unindexed=unindexed)

@@ -31,6 +31,7 @@ from v2r.data.clip import action_targets, clip_indices, sample_timesteps, state_
 from v2r.data.episodes import Dataset, DatasetError
 from v2r.data.sampling import Pair, PairSampler
 from v2r.data.video import read_video
+from v2r.files import atomic_file
 
 TRAIN_STREAM, VAL_STREAM = 0, 1  # separate random streams, so validation batches never depend on training ones
 
@@ -87,10 +88,8 @@ class FrameCache:
             pass  # an unreadable cache file is rebuilt below
         frames = self._decode(video, expected)
         try:
-            self.dir.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.tmp{os.getpid()}-{threading.get_ident()}.npy")
-            np.save(tmp, frames)
-            os.replace(tmp, path)
+            with atomic_file(path, durable=False) as tmp:  # checked when read, rebuilt when bad: not worth a flush
+                np.save(tmp, frames)
             return np.load(path, mmap_mode="r")
         except OSError:
             return frames  # no room or no permission for a cache: keep the decoded frames in memory

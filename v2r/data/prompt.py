@@ -21,6 +21,7 @@ import numpy as np
 
 from v2r.data.clip import clip_indices
 from v2r.data.video import VideoError, import_cv2, write_png
+from v2r.files import atomic_file
 
 CLIP_FORMAT = "v2r-prompt-clip/1"
 CLIP_SUFFIX = ".safetensors"
@@ -156,18 +157,12 @@ def write_clip(path: str | os.PathLike, clip: PromptClip) -> None:
     """Write a clip atomically (temporary name, then rename)."""
     from safetensors.numpy import save_file
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
+    with atomic_file(path) as tmp:
         save_file(
             {"frames": np.ascontiguousarray(clip.frames), "times": np.asarray(clip.times, np.float64)},
             str(tmp),
             metadata={"v2r": json.dumps(clip.meta)},
         )
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def read_clip(path: str | os.PathLike) -> PromptClip:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
+from v2r.files import atomic_file
 from v2r.sim.transforms import matrix_from_quat, quat_from_rotvec, quat_mul, top_down
 
 ARM_JOINTS = tuple(range(7))
@@ -49,10 +50,8 @@ def lowpoly_urdf() -> str:
     tag = hashlib.sha1(text.encode()).hexdigest()[:12]
     path = os.path.join(tempfile.gettempdir(), f"v2r-panda-lowpoly-{tag}.urdf")
     if not os.path.isfile(path):
-        tmp = f"{path}.tmp{os.getpid()}"
-        with open(tmp, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
+        with atomic_file(path) as tmp:
+            tmp.write_text(text)
     return path
 
 

@@ -1,0 +1,78 @@
+"""Atomic, durable writes: whoever reads a path (a rerun after a crash, or after a power loss) finds the old
+contents or the new ones, never part of them.
+
+A file is written under a temporary name beside its path, flushed to disk, and renamed over it; a directory is
+written whole under a temporary name, flushed file by file (``fsync_tree``), and renamed by its writer. Without
+the flushes a rename can reach the disk before the data it names, and a power loss then leaves an empty file
+under the final name.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import threading
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+
+def fsync_path(path: str | os.PathLike) -> None:
+    """Flush a file's data, or a directory's entries, to disk."""
+    is_dir = os.path.isdir(path)
+    fd = os.open(path, os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if is_dir else 0))
+    try:
+        os.fsync(fd)
+    except OSError as e:
+        # some filesystems cannot flush a directory; its entries are then as durable as that filesystem makes them
+        if not (is_dir and e.errno in (errno.EINVAL, errno.ENOTSUP, errno.EBADF)):
+            raise
+    finally:
+        os.close(fd)
+
+
+def fsync_tree(root: str | os.PathLike) -> None:
+    """Flush every file and directory under ``root`` (before it is renamed into place)."""
+    for directory, _, files in os.walk(root):
+        for name in files:
+            fsync_path(os.path.join(directory, name))
+        fsync_path(directory)
+
+
+@contextmanager
+def atomic_file(path: str | os.PathLike, durable: bool = True) -> Iterator[Path]:
+    """Yield a temporary name beside ``path`` to write to; when the block ends without an error, the file is
+    flushed (``durable``) and renamed over ``path``. On an error it is removed and ``path`` is left as it was.
+
+    The temporary name keeps the suffix, since writers such as ffmpeg and OpenCV pick the format by it. A cache
+    that is checked when read and rebuilt when bad can skip the flush (``durable=False``).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}-{threading.get_ident()}{path.suffix}")
+    try:
+        yield tmp
+        if durable:
+            fsync_path(tmp)
+        os.replace(tmp, path)
+        if durable:
+            fsync_path(path.parent)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_json_atomic(path: str | os.PathLike, obj) -> None:
+    with atomic_file(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=1, default=_jsonable))
+
+
+def _jsonable(o):
+    """numpy scalars and arrays, as JSON (simulator results are full of them)."""
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
