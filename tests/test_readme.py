@@ -17,3 +17,51 @@ def test_ci_runs_exactly_the_readme_test_command():
     assert "pytest" in test_command
     ci_lines = [line for line in (ROOT / ".ci" / "run").read_text().splitlines() if line and not line.startswith("#")]
     assert test_command in ci_lines
+
+
+def readme_calls(program: str) -> list[tuple[str, list[str]]]:
+    """Every `PROGRAM NAME --option ...` the README shows, in code blocks or inline: (name, its options); PROGRAM
+    is a regular expression (`v2r`, or `python benchmarks/` for the scripts)."""
+    text = (ROOT / "README.md").read_text()
+    snippets = [line for block in re.findall(r"```(?:bash|sh)?\n(.*?)```", text, re.S)
+                for line in block.replace("\\\n", " ").splitlines()]
+    snippets += [span.replace("\n", " ") for span in re.findall(r"`([^`]+)`", re.sub(r"```.*?```", "", text, flags=re.S))]
+    calls = []
+    for snippet in snippets:
+        # a command's words run until a shell operator or a comment
+        for m in re.finditer(rf"(?:^|[\s(]){program}([a-z_.]+)((?: [^\s|;&>#]+)*)", snippet):
+            calls.append((m.group(1), re.findall(r"(?<!\S)(--?[\w-]+)", m.group(2))))
+    return calls
+
+
+def test_every_command_and_option_the_readme_shows_exists():
+    import typer
+
+    from v2r.cli import app
+
+    commands = typer.main.get_command(app).commands
+    calls = readme_calls("v2r ")
+    assert len(calls) > 50 and sum(len(options) for _, options in calls) > 100, "the README's commands were not found"
+    wrong = []
+    for name, options in calls:
+        if name not in commands:
+            wrong.append(f"v2r {name}")
+            continue
+        known = {o for p in commands[name].params for o in p.opts + p.secondary_opts} | {"--help"}
+        wrong += [f"v2r {name} {o}" for o in options if o not in known]
+    assert not wrong, f"the README shows what the CLI does not have: {sorted(set(wrong))}"
+
+
+def test_every_benchmark_and_option_the_readme_shows_exists():
+    calls = readme_calls(r"python benchmarks/")
+    assert len(calls) > 10, "the README's benchmark commands were not found"
+    wrong = []
+    for script, options in calls:
+        path = ROOT / "benchmarks" / script
+        if not path.is_file():
+            wrong.append(f"benchmarks/{script}")
+            continue
+        source = path.read_text()  # argparse names each option in a string: "--steps", or "state-frames" in a loop
+        wrong += [f"benchmarks/{script} {o}" for o in options
+                  if f'"{o}"' not in source and f'"{o[2:]}"' not in source and o != "--help"]
+    assert not wrong, f"the README shows what the benchmarks do not have: {sorted(set(wrong))}"
