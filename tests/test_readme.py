@@ -65,3 +65,24 @@ def test_every_benchmark_and_option_the_readme_shows_exists():
         wrong += [f"benchmarks/{script} {o}" for o in options
                   if f'"{o}"' not in source and f'"{o[2:]}"' not in source and o != "--help"]
     assert not wrong, f"the README shows what the benchmarks do not have: {sorted(set(wrong))}"
+
+
+def test_table_one_is_the_shipped_reports():
+    """The README's Table I, cell by cell, is what the shipped eval reports hold (a rerun must update both)."""
+    import json
+
+    text = (ROOT / "README.md").read_text()
+    section = text.split("**Task success (Table I layout)**", 1)[1]
+    rows = [line for line in section.split("\n\n", 2)[1].splitlines() if line.startswith("|")]
+    header = [c.strip() for c in rows[0].strip("|").split("|")]
+    reports = {"Vid2Robot": "vid2robot-tiny_eval_paper9.json", "BC-Z": "bcz-tiny_eval_paper9.json"}
+    shown = 0
+    for line in rows[2:]:
+        cells = dict(zip(header, (c.strip().strip("*") for c in line.strip("|").split("|"))))
+        report = json.loads((ROOT / "examples" / "results" / reports[cells["model"]]).read_text())
+        (row,) = [r for r in report["tables"]["success"] if r["prompts"] == cells["prompts"]]
+        for verb in header[2:-2]:
+            assert cells[verb] == f"{100 * row[verb]:.0f}%", (cells["model"], cells["prompts"], verb)
+        assert cells["overall"] == f"{100 * row['overall']:.1f}%" and int(cells["rollouts"]) == row["trials"]
+        shown += 1
+    assert shown == 4
