@@ -14,13 +14,13 @@ size is right, any gain away from 1 loses.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import torch
 
 from v2r import eval as evaluation
 from v2r.checkpoint import load_checkpoint
+from v2r.files import write_json_atomic
 from v2r.rollout import prepare_for_inference
 
 
@@ -70,7 +70,7 @@ def main() -> None:
         print(f"seed {seed}, gain {args.gain:g}: {len(records)} rollouts, reached / grasped / released / success "
               f"{' / '.join(map(str, counts))}", flush=True)
         report = {"protocol": {"suite": "paper9", "seed": seed, "trials": args.trials, "gain": args.gain}, "records": records}
-        (args.out / f"seed{seed}.json").write_text(json.dumps(report))
+        write_json_atomic(args.out / f"seed{seed}.json", report)
 
 
 if __name__ == "__main__":
