@@ -123,6 +123,14 @@ def test_sigterm_leaves_an_index_of_every_episode_and_rerun_finishes(tmp_path):
     assert sorted(r["id"] for r in load_dataset(out).records) == sorted(planned)
 
 
+def test_a_failure_record_cut_short_by_a_kill_is_skipped(tmp_path):
+    """A worker killed mid-write leaves a hidden temporary file in failed/; it is neither read nor counted."""
+    (tmp_path / "failed").mkdir()
+    (tmp_path / "failed" / "robot-x-1.json").write_text(json.dumps({"task": "x", "embodiment": "robot"}))
+    (tmp_path / "failed" / ".robot-x-2.json.tmp7-8.json").write_text("")
+    assert v2r.collect._failed_records(tmp_path) == [{"task": "x", "embodiment": "robot"}]
+
+
 def _report_signals(args) -> dict:
     """Stands in for the pool's episode runner: which signal handlers a collect worker runs with."""
     job = args[0]

@@ -77,3 +77,20 @@ def test_an_episode_reaches_the_disk_before_it_is_published(tmp_path, disk_event
     assert {f.name for f in final.iterdir()} == {"video.mp4", "data.npz", "classes.npz", "episode.json"}
     _flushed_before_published(disk_events, final)
 
+
+
+def test_writers_that_pick_a_format_by_suffix_take_any_name(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from v2r.data.video import read_video, write_png, write_video
+    from v2r.plots import save_figure
+
+    save_figure(plt.figure(), tmp_path / "scaling")  # as `benchmarks/data_scaling.py --png scaling` names it
+    write_png(tmp_path / "sheet", np.zeros((4, 4, 3), np.uint8))
+    assert (tmp_path / "scaling").read_bytes()[:4] == (tmp_path / "sheet").read_bytes()[:4] == b"\x89PNG"
+    write_video(tmp_path / "clip", np.zeros((3, 8, 8, 3), np.uint8), fps=5)
+    assert read_video(tmp_path / "clip")[0].shape == (3, 8, 8, 3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip", "scaling", "sheet"]

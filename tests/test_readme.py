@@ -29,7 +29,7 @@ def readme_calls(program: str) -> list[tuple[str, list[str]]]:
     calls = []
     for snippet in snippets:
         # a command's words run until a shell operator or a comment
-        for m in re.finditer(rf"(?:^|[\s(]){program}([a-z_.]+)((?: [^\s|;&>#]+)*)", snippet):
+        for m in re.finditer(rf"(?:^|[\s(]){program}([a-z_.]+)((?:\s+[^\s|;&>#]+)*)", snippet):
             calls.append((m.group(1), re.findall(r"(?<!\S)(--?[\w-]+)", m.group(2))))
     return calls
 
@@ -61,9 +61,10 @@ def test_every_benchmark_and_option_the_readme_shows_exists():
         if not path.is_file():
             wrong.append(f"benchmarks/{script}")
             continue
-        source = path.read_text()  # argparse names each option in a string: "--steps", or "state-frames" in a loop
-        wrong += [f"benchmarks/{script} {o}" for o in options
-                  if f'"{o}"' not in source and f'"{o[2:]}"' not in source and o != "--help"]
+        source = path.read_text()  # argparse names each option in a string: "--steps", or "state-frames" for f"--{name}"
+        looped = re.findall(r'for \w+ in \(([^)]*)\):\s*\n\s*\w+\.add_argument\(f"--\{', source)
+        known = set(re.findall(r'"(--[\w-]+)"', source)) | {f"--{n}" for names in looped for n in re.findall(r'"([\w-]+)"', names)}
+        wrong += [f"benchmarks/{script} {o}" for o in options if o not in known | {"--help"}]
     assert not wrong, f"the README shows what the benchmarks do not have: {sorted(set(wrong))}"
 
 

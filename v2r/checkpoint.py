@@ -80,11 +80,12 @@ def save_checkpoint(
             **(extra or {}),
         }
         (tmp / "config.json").write_text(json.dumps(meta, indent=1))
-        fsync_tree(tmp)  # before the rename that publishes it
         if path.exists():
             for f in path.iterdir():  # keep e.g. trainer state written beside the model
                 if not (tmp / f.name).exists():
                     _link(f, tmp / f.name)  # linked, not moved: until the swap below the old directory is whole
+        fsync_tree(tmp)  # before the rename that publishes it (copies included, where links are not possible)
+        if path.exists():
             old = path.with_name(f".{path.name}.old{os.getpid()}")
             os.rename(path, old)
             try:

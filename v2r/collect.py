@@ -94,6 +94,13 @@ def _failed_path(root: Path, job_id: str) -> Path:
     return root / "failed" / f"{job_id}.json"
 
 
+def _failed_records(root: Path) -> list[dict]:
+    """The failed episodes' records on disk; a hidden file is the leftover of a write a kill cut short."""
+    fdir = root / "failed"
+    files = sorted(f for f in fdir.glob("*.json") if not f.name.startswith(".")) if fdir.is_dir() else []
+    return [json.loads(f.read_text()) for f in files]
+
+
 def run_job(job: Job, root: str, image_size: int, perturb: float = 0.0, stop_when_done: bool = False, retry: float = 0.0) -> dict:
     """Run one episode and write it (or its failure record). Returns the record. Runs in a worker."""
     from v2r.sim.experts import run_episode
@@ -159,15 +166,12 @@ def _meta(args: dict, episodes: int, root: Path) -> dict:
 
     failed: dict[str, dict[str, int]] = {}
     skipped = 0
-    fdir = root / "failed"
-    if fdir.is_dir():
-        for f in sorted(fdir.glob("*.json")):
-            r = json.loads(f.read_text())
-            if r.get("skipped"):
-                skipped += 1
-                continue
-            failed.setdefault(r["task"], {}).setdefault(r["embodiment"], 0)
-            failed[r["task"]][r["embodiment"]] += 1
+    for r in _failed_records(root):
+        if r.get("skipped"):
+            skipped += 1
+            continue
+        failed.setdefault(r["task"], {}).setdefault(r["embodiment"], 0)
+        failed[r["task"]][r["embodiment"]] += 1
     return {
         **args, "episodes_requested": episodes, "control_hz": CONTROL_HZ, "fps": CONTROL_HZ,
         "action_space": ActionSpace().to_dict(), "proprio": list(PROPRIO_NAMES),
@@ -267,9 +271,7 @@ def summarize(root: Path, new_records: list[dict], seconds: float) -> dict:
         row = rows.setdefault((r["task"], r["embodiment"]), {"ok": 0, "failed": 0, "frames": 0})
         row["ok"] += 1
         row["frames"] += r["length"]
-    fdir = root / "failed"
-    for f in sorted(fdir.glob("*.json")) if fdir.is_dir() else []:
-        r = json.loads(f.read_text())
+    for r in _failed_records(root):
         if not r.get("skipped"):
             rows.setdefault((r["task"], r["embodiment"]), {"ok": 0, "failed": 0, "frames": 0})["failed"] += 1
     ran = [r for r in new_records if not r.get("skipped")]

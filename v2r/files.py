@@ -9,7 +9,6 @@ under the final name.
 
 from __future__ import annotations
 
-import errno
 import json
 import os
 import threading
@@ -21,15 +20,24 @@ import numpy as np
 
 
 def fsync_path(path: str | os.PathLike) -> None:
-    """Flush a file's data, or a directory's entries, to disk."""
-    is_dir = os.path.isdir(path)
-    fd = os.open(path, os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if is_dir else 0))
+    """Flush a file's data, or a directory's entries, to disk. A file that cannot be flushed is an error; a
+    directory that cannot be (Windows, some network and FUSE filesystems) keeps its entries as durable as its
+    filesystem makes them, since by then the rename it would flush has been done."""
+    if os.path.isdir(path):
+        try:
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        except OSError:
+            return
+        try:
+            os.fsync(fd)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+        return
+    fd = os.open(path, os.O_RDWR if os.name == "nt" else os.O_RDONLY)  # Windows flushes only writable handles
     try:
         os.fsync(fd)
-    except OSError as e:
-        # some filesystems cannot flush a directory; its entries are then as durable as that filesystem makes them
-        if not (is_dir and e.errno in (errno.EINVAL, errno.ENOTSUP, errno.EBADF)):
-            raise
     finally:
         os.close(fd)
 
@@ -43,16 +51,18 @@ def fsync_tree(root: str | os.PathLike) -> None:
 
 
 @contextmanager
-def atomic_file(path: str | os.PathLike, durable: bool = True) -> Iterator[Path]:
-    """Yield a temporary name beside ``path`` to write to; when the block ends without an error, the file is
-    flushed (``durable``) and renamed over ``path``. On an error it is removed and ``path`` is left as it was.
+def atomic_file(path: str | os.PathLike, suffix: str | None = None, durable: bool = True) -> Iterator[Path]:
+    """Yield a hidden temporary name beside ``path`` to write to; when the block ends without an error, the file
+    is flushed (``durable``) and renamed over ``path``. On an error it is removed and ``path`` is left as it was.
 
-    The temporary name keeps the suffix, since writers such as ffmpeg and OpenCV pick the format by it. A cache
-    that is checked when read and rebuilt when bad can skip the flush (``durable=False``).
+    The temporary name ends in ``suffix`` (default: ``path``'s), since writers such as ffmpeg, OpenCV and
+    matplotlib pick the format by it; whoever lists a directory by suffix must skip hidden names. A cache that is
+    checked when read and rebuilt when bad can skip the flush (``durable=False``).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}-{threading.get_ident()}{path.suffix}")
+    suffix = path.suffix if suffix is None else suffix
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}-{threading.get_ident()}{suffix}")
     try:
         yield tmp
         if durable:

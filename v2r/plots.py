@@ -14,7 +14,7 @@ def save_figure(fig, path: str | Path) -> None:
 
     fig.tight_layout()
     try:
-        with atomic_file(path) as tmp:
+        with atomic_file(path, suffix=Path(path).suffix or ".png") as tmp:  # matplotlib's format is the suffix's
             fig.savefig(tmp)
     finally:
         plt.close(fig)

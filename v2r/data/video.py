@@ -50,7 +50,7 @@ def write_video(path: str | os.PathLike, frames: np.ndarray, fps: float, crf: in
     if h % 2 or w % 2:  # yuv420p needs even sides
         frames = np.pad(frames, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
         h, w = frames.shape[1:3]
-    with atomic_file(path) as tmp:
+    with atomic_file(path, suffix=".mp4") as tmp:  # the muxer ffmpeg picks, whatever path's name
         cmd = [
             _ffmpeg(), "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
             "-r", f"{fps:g}", "-i", "-", "-c:v", "libx264", "-preset", "veryfast", "-crf", str(crf),
@@ -65,7 +65,7 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
     """Write an RGB uint8 image (H, W, 3) to a PNG atomically."""
     cv2 = import_cv2()
     path = Path(path)
-    with atomic_file(path) as tmp:
+    with atomic_file(path, suffix=".png") as tmp:  # the encoder OpenCV picks
         if not cv2.imwrite(str(tmp), cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR)):
             raise VideoError(f"{path}: could not write the image")
 
