@@ -119,6 +119,11 @@ def test_eval_fills_a_bcz_row(tmp_path):
     assert models == ["vid2robot (v2r)", "bcz (bcz)"]
     bcz = next(r for r in report["records"] if r["model"] == "bcz (bcz)")
     assert bcz["steps"] == 3 and bcz["terminated"] is False  # ran to the step limit, then judged
+    # it cannot terminate, so its last milestone does not apply (the paper's Fig. 7 leaves BC-Z's out)
+    assert bcz["milestones"]["terminated"] is None and bcz["progress"] == sum(bool(v) for v in bcz["milestones"].values())
+    (row,) = [r for r in report["tables"]["partial"] if r["model"] == "bcz (bcz)"]
+    assert row["4. terminated"] is None and row["1. reached"] is not None
+    assert "NaN" not in (out / "eval_paper9.json").read_text()
 
 
 def test_v2r_train_takes_policy_bcz(tmp_path):

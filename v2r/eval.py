@@ -229,8 +229,8 @@ def run_evaluation(
 
 
 # ---- tables --------------------------------------------------------------------------------------------
-def _rate(values: list[bool]) -> float:
-    return float(np.mean(values)) if values else float("nan")
+def _rate(values: list[bool]) -> float | None:
+    return float(np.mean(values)) if values else None  # None: nothing it applies to (null in the JSON, not NaN)
 
 
 def summarize(records: list[dict], suite: str) -> dict:
@@ -251,8 +251,10 @@ def summarize(records: list[dict], suite: str) -> dict:
         for task in sorted({r["task"] for r in rs}):
             tr = [r for r in rs if r["task"] == task]
             names = list(tr[0]["milestones"])
+            # a milestone that does not apply (None: BC-Z's terminate) is left out of its rate
             partial.append({"model": model, "prompts": source, "task": task,
-                            **{f"{i + 1}. {n}": _rate([r["progress"] > i for r in tr]) for i, n in enumerate(names)},
+                            **{f"{i + 1}. {n}": _rate([r["progress"] > i for r in tr if r["milestones"][n] is not None])
+                               for i, n in enumerate(names)},
                             "held another object first": _rate([r["held_other_first"] for r in tr]), "trials": len(tr)})
     out = {"success": table, "partial": partial, "verbs": verbs}
     if suite == "transfer":
@@ -292,8 +294,8 @@ def print_tables(report: dict, console) -> None:
     console.print(partial)
 
 
-def _pct(x: float) -> str:
-    return "–" if x != x else f"{100 * x:.0f}%"
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.0f}%"
 
 
 def bar_chart(report: dict, path: str | Path) -> None:

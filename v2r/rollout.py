@@ -174,7 +174,8 @@ def run_rollout(
             if mode == Mode.TERMINATE:
                 result.terminated = True
                 break
-    if not result.terminated and not getattr(model, "can_terminate", True):
+    judged_at_limit = not result.terminated and not getattr(model, "can_terminate", True)
+    if judged_at_limit:
         # A policy without a terminate action (BC-Z) is judged where the step limit stops it, as the paper ran it.
         env.terminate()
     elapsed = time.perf_counter() - start
@@ -182,7 +183,17 @@ def run_rollout(
     result.control_hz = result.steps / elapsed if elapsed > 0 else 0.0
     if env.spec is not None:
         result.evaluation = env.evaluate()
+        if judged_at_limit:
+            result.evaluation = without_terminate_milestone(result.evaluation)
     return result
+
+
+def without_terminate_milestone(evaluation: dict) -> dict:
+    """A policy that cannot terminate has no last milestone (None: not applicable; the paper's Fig. 7 leaves
+    BC-Z's out): its success is the third one, met at the step limit."""
+    milestones = dict(evaluation["milestones"])
+    milestones[list(milestones)[-1]] = None
+    return {**evaluation, "milestones": milestones, "progress": sum(bool(v) for v in milestones.values())}
 
 
 MODE_NAMES = {int(m): m.name.lower() for m in Mode}

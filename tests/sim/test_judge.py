@@ -52,3 +52,18 @@ def test_the_judge_names_what_was_grasped_first_even_when_it_is_the_wrong_object
         out = env.evaluate()
         assert out["first_held"] == "coke can" and out["held_other_first"] and out["progress"] == 0
         assert out["closest_m"] > 0.03  # the rxbar, the object to move, was never reached
+
+
+def test_a_small_object_on_the_cabinet_top_is_not_in_the_top_drawer():
+    from v2r.sim import cabinet as cab
+    from v2r.sim.tasks import _inside
+
+    with Env("place apple into top drawer", seed=0, image_size=16) as env:
+        w = env.world
+        w.cabinet.set_q(w.client, "top", 0.18)
+        bx, by, bz = w.cabinet.base_pos
+        lo, _ = w.cabinet.interior(w.client, "top")
+        # a wrist watch (1.3 cm half-height) lying on the cabinet's top, above the open drawer's back half
+        assert not _inside(w, "top", np.array([bx + 0.05, by, bz + cab.HEIGHT + 0.013]))
+        assert _inside(w, "top", np.array([bx - 0.09, by, lo[2] + 0.03]))  # on the open drawer's floor
+        assert _inside(w, "top", np.array([bx + 0.05, by, lo[2] + 0.03]))  # on its floor, under the cabinet's top

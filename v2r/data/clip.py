@@ -19,8 +19,8 @@ import numpy as np
 def clip_indices(length: int, n: int, rng: np.random.Generator | None = None) -> np.ndarray:
     """``n`` sorted frame indices into a video of ``length`` frames, first (0) and last (length − 1) included.
 
-    With ``rng`` the inner frames are a random draw (training); without, they are evenly spaced (recording a
-    prompt, rollout, validation). A video shorter than ``n`` frames repeats frames, so the clip keeps its size.
+    With ``rng`` the inner frames are a random draw (training, and validation from its fixed stream, so that its
+    batches are the same at every evaluation); without, they are evenly spaced (recording a prompt, rollout). A video shorter than ``n`` frames repeats frames, so the clip keeps its size.
     """
     if length < 1:
         raise ValueError(f"a clip needs a video of at least 1 frame, got {length}")

@@ -361,7 +361,11 @@ def _over_cabinet(world, pos: np.ndarray) -> bool:
 
 def _inside(world, drawer: str, pos: np.ndarray) -> bool:
     lo, hi = world.cabinet.interior(world.client, drawer)
-    return bool(np.all(pos >= lo - 0.005) and np.all(pos <= hi))
+    # The box reaches above the drawer's walls (for what sticks out of it), and the top drawer's box so above the
+    # cabinet's top: a small object lying there is on the cabinet, not in the drawer under it.
+    bx, _, bz = world.cabinet.base_pos
+    on_cabinet = pos[0] >= bx and pos[2] >= bz + cab.HEIGHT
+    return bool(np.all(pos >= lo - 0.005) and np.all(pos <= hi)) and not on_cabinet
 
 
 # --- the registry ------------------------------------------------------------------------------------------
