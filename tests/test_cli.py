@@ -25,6 +25,17 @@ def test_info_json_has_table_iv_keys():
     assert set(report["params"]) >= {"image_encoder", "prompt_resampler", "state_resampler", "state_prompt_encoder", "action_decoder", "action_head", "total"}
 
 
+def test_info_lists_the_task_names_that_task_takes():
+    from v2r.sim.tasks import get_task
+
+    report = json.loads(runner.invoke(app, ["info", "--tasks", "--json"]).output)
+    suites = {name: [t["task"] for t in tasks] for name, tasks in report["suites"].items()}
+    assert {name: len(tasks) for name, tasks in suites.items()} == {"paper9": 9, "all": 31, "transfer": 30}
+    assert set(suites["paper9"]) < set(suites["all"]) and all(get_task(t) for ts in suites.values() for t in ts)
+    table = runner.invoke(app, ["info", "--tasks"])
+    assert table.exit_code == 0 and "place apple into top drawer" in table.output and "@ wrist watch" in table.output
+
+
 def test_info_table_and_unknown_preset():
     result = runner.invoke(app, ["info", "--preset", "tiny"])
     assert result.exit_code == 0 and "state_prompt_encoder" in result.output and "fewer" in result.output
@@ -37,3 +48,16 @@ def test_step_limits_below_one_are_refused(tmp_path):
         result = runner.invoke(app, [*command, "--max-steps", "0", "--out", str(tmp_path / "out")])
         assert result.exit_code == 2 and "--max-steps" in result.output, result.output
     assert not (tmp_path / "out").exists()
+
+
+def test_rollout_and_eval_refuse_a_device_they_cannot_use(tmp_path):
+    import torch
+
+    cases = [(["--device", "tpu"], "choose cpu or cuda")]
+    if not torch.cuda.is_available():
+        cases.append((["--device", "cuda"], "no CUDA device is available here"))
+    for args, message in cases:
+        for command in (["rollout", "--prompt", "blank", "--out", str(tmp_path / "r")], ["eval", "--out", str(tmp_path / "e")]):
+            result = CliRunner().invoke(app, [*command, *args])
+            assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output, result.output
+    assert not (tmp_path / "r").exists() and not (tmp_path / "e").exists()

@@ -58,19 +58,25 @@ TERMINATE_AFTER_HELP = "A terminate counts once the policy says it at this many 
 def info(
     preset: str = typer.Option("tiny", help="Model preset: tiny (CPU) or paper (the paper's sizes)."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON object instead of tables."),
+    tasks: bool = typer.Option(False, "--tasks", help="List the benchmark's task suites and their task names instead."),
 ) -> None:
-    """Module output shapes and parameter counts of a preset, in the layout of the paper's Table IV.
+    """Module output shapes and parameter counts of a preset, in the layout of the paper's Table IV; or, with
+    --tasks, the names that --task and --suite take.
 
     [b]Examples[/b]
 
       v2r info --preset paper
 
       v2r info --preset tiny --json
-    """
-    from v2r.info import model_info, print_model_info
 
-    report = model_info(preset)
-    if json_out:
+      v2r info --tasks
+    """
+    from v2r.info import model_info, print_model_info, print_tasks, task_suites
+
+    report = task_suites() if tasks else model_info(preset)
+    if tasks and not json_out:
+        print_tasks(report, console)
+    elif json_out:
         import json
 
         typer.echo(json.dumps(report, indent=1))
@@ -312,6 +318,7 @@ def rollout(
     max_steps: int = typer.Option(120, min=1, help="Control steps in all (5 Hz by default)."),
     out: Path = typer.Option(Path("out/rollout"), help="Directory for rollout.mp4 and result.json."),
     precision: str = typer.Option("auto", help="auto (measured best per model width), fp32 or bf16."),
+    device: str = typer.Option("cpu", help="Where the policy runs: cpu or cuda (the simulator always runs on the CPU)."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
     terminate_after: int = typer.Option(1, "--terminate-after", help=TERMINATE_AFTER_HELP),
 ) -> None:
@@ -333,9 +340,10 @@ def rollout(
     from v2r.data.prompt import load_prompt
     from v2r.rollout import prepare_for_inference, run_rollout, write_rollout
     from v2r.sim.env import Env
+    from v2r.train import resolve_device
 
     path = checkpoint or DEFAULT_CHECKPOINT
-    model, config, _, meta = load_checkpoint(path)
+    model, config, _, meta = load_checkpoint(path, device=str(resolve_device(device, 0)))
     m = config.model
     prompts = [load_prompt(p, n=m.prompt_frames, size=m.image_size) for p in prompt]
     model, precision = prepare_for_inference(model, precision, decoding=decoding)
@@ -343,7 +351,7 @@ def rollout(
     render_size, control_hz = int(data.get("image_size", 128)), float(data.get("control_hz", 5.0))
     with Env(task, scene_seed, render_size, control_hz=control_hz) as env, console.status(escape(f"rolling out {path.name} on {task or 'all objects'}")):
         result = run_rollout(model, env, prompts, max_steps=max_steps, terminate_after=terminate_after)
-    summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision,
+    summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision, "device": device,
                                                                          "decoding": getattr(model, "decoding", None), "terminate_after": terminate_after})
     verdict = ""
     if "success" in summary:
@@ -367,6 +375,7 @@ def eval_command(
     workers: int = typer.Option(1, help="Parallel processes."),
     max_steps: int = typer.Option(120, min=1, help="Control steps per rollout."),
     precision: str = typer.Option("auto", help="auto, fp32 or bf16."),
+    device: str = typer.Option("cpu", help="Where the policy runs: cpu or cuda (the simulator always runs on the CPU)."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
     terminate_after: int = typer.Option(1, "--terminate-after", help=TERMINATE_AFTER_HELP),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Where the report goes (default: OUT/eval_<suite>.json)."),
@@ -392,7 +401,9 @@ def eval_command(
     from v2r.checkpoint import DEFAULT_CHECKPOINT
     from v2r.errors import UserError
     from v2r.eval import bar_chart, plan_trials, print_tables, run_evaluation, write_report
+    from v2r.train import resolve_device
 
+    device = str(resolve_device(device, 0))  # before any rollout
     checkpoints = [str(c) for c in (checkpoint or [DEFAULT_CHECKPOINT])]
     sources = [s.strip() for s in prompts.split(",") if s.strip()]
     n = len(plan_trials(suite, sources, trials, seed, task))
@@ -410,7 +421,7 @@ def eval_command(
             bar.update(job, advance=1, rate=f"success so far {done['ok']}/{done['all']}")
 
         report = run_evaluation(checkpoints, suite=suite, sources=sources, trials=trials, seed=seed, tasks=task, workers=workers,
-                                max_steps=max_steps, precision=precision, decoding=decoding, terminate_after=terminate_after, video_dir=str(out / "videos") if videos else None, progress=advance)
+                                max_steps=max_steps, precision=precision, decoding=decoding, terminate_after=terminate_after, video_dir=str(out / "videos") if videos else None, progress=advance, device=device)
     print_tables(report, console)
     write_report(report, json_path)
     chart = json_path.with_suffix(".png")

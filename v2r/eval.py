@@ -107,7 +107,7 @@ def _init_pool_worker(*args) -> None:
         _WORKER_ERROR.append(e)
 
 
-def _init_worker(checkpoints: list[str], threads: int, precision: str, decoding: str) -> None:
+def _init_worker(checkpoints: list[str], threads: int, precision: str, decoding: str, device: str = "cpu") -> None:
     import torch
 
     from v2r.checkpoint import load_checkpoint
@@ -115,7 +115,7 @@ def _init_worker(checkpoints: list[str], threads: int, precision: str, decoding:
 
     torch.set_num_threads(threads)
     for path in checkpoints:
-        model, config, space, meta = load_checkpoint(path)
+        model, config, space, meta = load_checkpoint(path, device=device)
         _MODELS[path] = (prepare_for_inference(model, precision, decoding=decoding)[0], config, space, meta)
 
 
@@ -172,10 +172,11 @@ def model_labels(checkpoints: list[str], metas: list[dict]) -> dict[str, str]:
 def run_evaluation(
     checkpoints: list[str], *, suite: str, sources: list[str], trials: int, seed: int, tasks: list[str] | None = None, workers: int = 1,
     max_steps: int = 120, precision: str = "auto", decoding: str | None = None, terminate_after: int = 1, video_dir: str | None = None,
-    progress=None,
+    progress=None, device: str = "cpu",
 ) -> dict:
     """Roll every checkpoint out on every trial → {"protocol", "models", "tables", "records"}. A policy that
-    never terminates (BC-Z) runs the full ``max_steps``, as the paper ran it."""
+    never terminates (BC-Z) runs the full ``max_steps``, as the paper ran it. ``device`` runs the policies
+    (each worker loads its own copy there); the simulator always runs on the CPU."""
     from v2r.checkpoint import read_checkpoint_meta
 
     checkpoints = list(dict.fromkeys(map(str, checkpoints)))
@@ -200,11 +201,11 @@ def run_evaluation(
     workers = max(1, min(workers, len(jobs)))
     threads = max(1, (os.cpu_count() or 1) // workers)
     if workers == 1:
-        _init_worker(checkpoints, threads, precision, decoding)
+        _init_worker(checkpoints, threads, precision, decoding, device)
         iterator = map(_run_trial, jobs)
         pool = None
     else:
-        pool = mp.get_context("spawn").Pool(workers, initializer=_init_pool_worker, initargs=(checkpoints, threads, precision, decoding))
+        pool = mp.get_context("spawn").Pool(workers, initializer=_init_pool_worker, initargs=(checkpoints, threads, precision, decoding, device))
         iterator = pool.imap_unordered(_run_trial, jobs)
     try:
         for batch in iterator:

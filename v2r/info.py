@@ -1,4 +1,5 @@
-"""``v2r info``: each module's output shape and parameter count, in the layout of the paper's Table IV.
+"""``v2r info``: each module's output shape and parameter count, in the layout of the paper's Table IV; and,
+with ``--tasks``, the benchmark's task suites.
 
 Shapes are measured, not computed: the model is built on PyTorch's meta device (no memory, no arithmetic)
 and one sample is pushed through it, so the table always matches the code.
@@ -88,3 +89,23 @@ def print_model_info(report: dict, console: Console) -> None:
         f"{a['full_self_attention_entries']:,}; two Perceiver Resamplers = {a['resampler_cross_attention_entries']:,} "
         f"({a['full_self_attention_entries'] / a['resampler_cross_attention_entries']:.0f}× fewer)."
     )
+
+
+def task_suites() -> dict:
+    """{"suites": suite → [{"task", "verb"}, ...]}: the names ``--suite`` and ``--task`` take."""
+    from v2r.sim.tasks import SUITES, get_task
+
+    return {"suites": {suite: [{"task": t, "verb": get_task(t).verb} for t in names] for suite, names in SUITES.items()}}
+
+
+def print_tasks(report: dict, console: Console) -> None:
+    paper9 = {t["task"] for t in report["suites"]["paper9"]}
+    notes = {"paper9": "the paper's nine evaluation tasks (Table I)", "all": "paper9 and the training tasks beside them",
+             "transfer": "prompt task @ the object that replaces its own (Table III)"}
+    for suite, tasks in report["suites"].items():
+        table = Table(title=f"suite '{suite}': {len(tasks)} tasks, {notes.get(suite, '')}")
+        table.add_column("task")
+        table.add_column("verb")
+        for t in tasks:
+            table.add_row(t["task"] + (" [dim](paper9)[/]" if suite == "all" and t["task"] in paper9 else ""), t["verb"])
+        console.print(table)

@@ -139,6 +139,8 @@ def run_rollout(
     if terminate_after < 1:
         raise UserError(f"--terminate-after must be ≥ 1, got {terminate_after}")
     size = model.config.model.image_size
+    weights = next(iter(model.parameters()), None) if hasattr(model, "parameters") else None
+    device = weights.device if weights is not None else torch.device("cpu")  # the inputs go where the weights are
     result = RolloutResult()
     which = 0
     said_terminate = 0  # consecutive steps at which the policy said terminate
@@ -146,11 +148,11 @@ def run_rollout(
     policy_time = 0.0
     start = time.perf_counter()
     with torch.no_grad():
-        episode = model.start_episode(torch.from_numpy(prompts[0]))
+        episode = model.start_episode(torch.from_numpy(prompts[0]).to(device))
         while result.steps < max_steps:
             frame = env.observe()
             t0 = time.perf_counter()
-            out = model.act(episode, torch.from_numpy(square_resize(frame, size) if frame.shape[0] != size else frame))
+            out = model.act(episode, torch.from_numpy(square_resize(frame, size) if frame.shape[0] != size else frame).to(device))
             policy_time += time.perf_counter() - t0
             action = out["actions"][0].cpu().numpy()
             mode = int(action[0])
@@ -167,7 +169,7 @@ def run_rollout(
             if mode == Mode.TERMINATE and which + 1 < len(prompts):
                 which, said_terminate = which + 1, 0
                 result.prompt_switches.append(result.steps)
-                episode = model.start_episode(torch.from_numpy(prompts[which]))
+                episode = model.start_episode(torch.from_numpy(prompts[which]).to(device))
                 continue
             env.step(action)
             result.still_steps += is_still(action)
@@ -213,7 +215,7 @@ def rollout_video_frames(prompts: list[np.ndarray], result: RolloutResult, panel
         canvas[:panel, :panel] = cv2.resize(prompt_frame, (panel, panel), interpolation=cv2.INTER_NEAREST)
         canvas[:panel, panel:] = cv2.resize(frame, (panel, panel), interpolation=cv2.INTER_LINEAR)
         label = f"prompt {result.prompt_of_step[t] + 1}/{len(prompts)}"
-        text = f"{label}   step {t:3d}   mode {MODE_NAMES.get(result.modes[t], result.modes[t])}"
+        text = f"{label}   step {t + 1:3d}   mode {MODE_NAMES.get(result.modes[t], result.modes[t])}"
         cv2.putText(canvas, text, (6, panel + 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
         cv2.putText(canvas, "prompt", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
         cv2.putText(canvas, "robot camera", (panel + 6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
@@ -224,9 +226,9 @@ def rollout_video_frames(prompts: list[np.ndarray], result: RolloutResult, panel
 def write_rollout(out_dir: str | Path, prompts: list[np.ndarray], result: RolloutResult, fps: float, extra: dict | None = None) -> dict:
     """``out_dir/rollout.mp4``, ``out_dir/frames.png`` (six evenly spaced frames of it, to see at a glance) and
     ``out_dir/result.json``, each written atomically → the JSON written."""
-    from v2r.files import write_json_atomic
     from v2r.data.prompt import contact_sheet
     from v2r.data.video import write_video
+    from v2r.files import write_json_atomic
 
     out_dir = Path(out_dir)
     if result.frames:

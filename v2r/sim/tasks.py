@@ -472,5 +472,4 @@ def get_task(name: str) -> TaskSpec:
         return TASKS[name]
     if name in TRANSFER:
         return TRANSFER[name]
-    raise UnknownTaskError(f"unknown task {name!r}; see `v2r.sim.tasks.suite_tasks('all')` and "
-                           f"suite_tasks('transfer') for the names")
+    raise UnknownTaskError(f"unknown task {name!r}; `v2r info --tasks` lists every suite's tasks")
