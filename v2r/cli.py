@@ -316,7 +316,7 @@ def rollout(
     task: Optional[str] = typer.Option(None, help="Build this task's scene and judge success (default: a scene with every main object)."),
     scene_seed: int = typer.Option(0, min=0, help="Scene seed: layout, distractors, colours, light, camera jitter."),
     max_steps: int = typer.Option(120, min=1, help="Control steps in all (5 Hz by default)."),
-    out: Path = typer.Option(Path("out/rollout"), help="Directory for rollout.mp4 and result.json."),
+    out: Path = typer.Option(Path("out/rollout"), help="Directory for rollout.mp4, frames.png and result.json."),
     precision: str = typer.Option("auto", help="auto (measured best per model width), fp32 or bf16."),
     device: str = typer.Option("cpu", help="Where the policy runs: cpu or cuda (the simulator always runs on the CPU)."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
@@ -324,7 +324,8 @@ def rollout(
 ) -> None:
     """Run a checkpoint in PyBullet, prompted by a video, until the policy terminates.
 
-    Writes OUT/rollout.mp4 (the prompt beside the robot's camera) and OUT/result.json (steps, success, milestones).
+    Writes OUT/rollout.mp4 (the prompt beside the robot's camera), OUT/frames.png (six of its frames) and
+    OUT/result.json (steps, success, milestones).
 
     [b]Examples[/b]
 
