@@ -1,9 +1,10 @@
 """Forward+backward throughput of Vid2Robot: `tiny` and one `paper` step, fp32 vs bf16 autocast.
 
-    python benchmarks/train_step.py [--tiny-pairs 16] [--samples 4] [--repeats 3]
+    python benchmarks/train_step.py [--tiny-pairs 16] [--samples 4] [--repeats 3] [--compile]
 
 Prints samples/s (a sample = one state window with its targets) for each preset and precision, and the
-bf16/fp32 ratio, all measured in this one run.
+bf16/fp32 ratio, all measured in this one run. ``--compile`` adds fp32 under ``torch.compile`` (its first step,
+the compilation, is left out of the timing and printed on its own).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ def main() -> None:
     p.add_argument("--samples", type=int, default=4, help="state samples per pair (tiny)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--skip-paper", action="store_true")
+    p.add_argument("--compile", action="store_true", help="also time fp32 under torch.compile")
     args = p.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     rows = [("tiny", args.tiny_pairs, args.samples, args.repeats)]
@@ -59,6 +61,12 @@ def main() -> None:
         fp32 = samples_per_second(model, batch, "fp32", repeats)
         bf16 = samples_per_second(model, batch, "bf16", repeats)
         print(f"{preset:8} {f'{pairs}x{samples}':>12} {fp32:15.2f} {bf16:15.2f} {bf16 / fp32:9.2f}x", flush=True)
+        if args.compile:
+            start = time.perf_counter()
+            compiled = torch.compile(model)
+            rate = samples_per_second(compiled, batch, "fp32", repeats)
+            print(f"{preset:8} torch.compile fp32 {rate:.2f} samples/s, {rate / fp32:.2f}x eager fp32 "
+                  f"(compiling and timing took {time.perf_counter() - start:.0f} s)", flush=True)
 
 
 if __name__ == "__main__":

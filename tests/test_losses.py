@@ -53,6 +53,22 @@ def test_siglip_matches_loop():
     assert abs(siglip_loss(z1, z2, 3.0, 1.0).item() - siglip_reference(z1, z2, 3.0, 1.0)) < 1e-4
 
 
+def test_siglip_counts_every_pairing_of_one_task_as_positive():
+    from v2r.model.text import tokenize
+    from v2r.model.vid2robot import same_instruction
+
+    ids, mask = tokenize(["open drawer", "pick can", "open drawer", "pick can now"], vocab=1024, max_len=8)
+    positives = same_instruction(ids, mask)
+    assert positives.tolist() == [[True, False, True, False], [False, True, False, False],
+                                  [True, False, True, False], [False, False, False, True]]
+    z1, z2 = (torch.nn.functional.normalize(torch.randn(4, 8), dim=-1) for _ in range(2))
+    labels = 2 * positives.float() - 1
+    reference = -torch.nn.functional.logsigmoid(labels * (10.0 * z1 @ z2.T - 10.0)).sum() / 4
+    assert torch.isclose(siglip_loss(z1, z2, 10.0, -10.0, positives), reference)
+    # a batch with each task once is the paper's 2I − 1
+    assert torch.equal(siglip_loss(z1, z2, 10.0, -10.0, torch.eye(4, dtype=torch.bool)), siglip_loss(z1, z2, 10.0, -10.0))
+
+
 def test_siglip_prefers_matched_pairs():
     z = torch.nn.functional.normalize(torch.randn(6, 16), dim=-1)
     other = torch.nn.functional.normalize(torch.randn(6, 16), dim=-1)
@@ -113,3 +129,16 @@ def test_losses_finite_under_bf16_autocast():
         assert torch.isfinite(value)
     sum(values).backward()
     assert torch.isfinite(u.grad).all()
+
+
+def test_alignment_losses_keep_fp32_under_bf16_autocast():
+    """Embeddings that share a large common part: bf16 products would cancel in ‖a‖² + ‖b‖² − 2a·b."""
+    g = torch.Generator().manual_seed(0)
+    offset = 3 * torch.randn(128, generator=g)
+    u, v = torch.randn(2, 16, 128, generator=g) + offset, torch.randn(2, 16, 128, generator=g) + offset
+    z1, z2 = (torch.nn.functional.normalize(torch.randn(8, 64, generator=g), dim=-1) for _ in range(2))
+    exact = tcc_loss(u, v, normalize_indices=True), siglip_loss(z1, z2, 10.0, -10.0)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        under = tcc_loss(u, v, normalize_indices=True), siglip_loss(z1, z2, 10.0, -10.0)
+    for a, b in zip(exact, under):
+        assert b.dtype == torch.float32 and torch.allclose(a, b, rtol=1e-5), (a, b)

@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
+
 import torch
+
+
+def without_autocast(device: torch.device):
+    """A context that computes in the tensors' own dtype even inside a bf16 autocast region (``.float()`` alone
+    does not leave one); a no-op on devices autocast does not know (meta)."""
+    return torch.autocast(device.type, enabled=False) if torch.amp.is_autocast_available(device.type) else nullcontext()
 
 
 def _squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -49,6 +57,9 @@ def tcc_loss(
     mean of (μ_i − i)² with integer frame indices. The defaults are the paper's form; the options are the TCC
     authors' variants (distances divided by D, a softmax temperature, indices in [0, 1], variance-aware).
     """
-    u, v = u.float(), v.float()
     kw = dict(temperature=temperature, divide_by_dim=divide_by_dim, normalize_indices=normalize_indices, variance_aware=variance_aware)
-    return ((_cycle_back_error(u, v, **kw) + _cycle_back_error(v, u, **kw)) / 2).mean()
+    # In fp32 even under bf16 autocast: ‖a‖² + ‖b‖² − 2a·b cancels catastrophically in bf16 once the embeddings
+    # share a large common part (tests/test_losses.py), and .float() alone does not leave autocast.
+    with without_autocast(u.device):
+        u, v = u.float(), v.float()
+        return ((_cycle_back_error(u, v, **kw) + _cycle_back_error(v, u, **kw)) / 2).mean()

@@ -34,6 +34,12 @@ AUX_MODULES = ("alignment_pool", "vvcl_pool", "vtcl_pool", "text_encoder")
 AUX_PARAMETERS = ("vvcl_logit_scale", "vvcl_logit_bias", "vtcl_logit_scale", "vtcl_logit_bias")
 
 
+def same_instruction(text: torch.Tensor, text_mask: torch.Tensor) -> torch.Tensor:
+    """(P, P) bool: which pairs of a batch carry the same instruction (token ids and mask), i.e. show one task."""
+    ids = text.masked_fill(~text_mask.bool(), -1)
+    return (ids[:, None, :] == ids[None, :, :]).all(-1)
+
+
 @dataclass
 class Episode:
     """What a control loop keeps between steps: the prompt's latents and the recent frames' tokens."""
@@ -151,17 +157,21 @@ class Vid2Robot(nn.Module):
             )
         if losses_on.vvcl or losses_on.vtcl:
             z_robot = self.prompt_resampler(robot_video_tokens)  # ψ_p(φ(robot video)), (P, L, D)
+            # The paper's positives are "the videos of robot and prompt performing the same task"; where a batch holds
+            # a task twice (more pairs than tasks), those off-diagonal pairs are positives too, not negatives, and a
+            # video is not pushed away from its own instruction's text.
+            positives = same_instruction(batch["text"], batch["text_mask"])
         if losses_on.vvcl:
             terms["vvcl"] = siglip_loss(
                 F.normalize(self.vvcl_pool(z_prompt).float(), dim=-1), F.normalize(self.vvcl_pool(z_robot).float(), dim=-1),
-                self.vvcl_logit_scale.exp(), self.vvcl_logit_bias,
+                self.vvcl_logit_scale.exp(), self.vvcl_logit_bias, positives,
             )
         if losses_on.vtcl:
             z_text = F.normalize(self.text_encoder(batch["text"], batch["text_mask"]).float(), dim=-1)
             t, b = self.vtcl_logit_scale.exp(), self.vtcl_logit_bias
             terms["vtcl"] = (
-                siglip_loss(F.normalize(self.vtcl_pool(z_prompt).float(), dim=-1), z_text, t, b)
-                + siglip_loss(F.normalize(self.vtcl_pool(z_robot).float(), dim=-1), z_text, t, b)
+                siglip_loss(F.normalize(self.vtcl_pool(z_prompt).float(), dim=-1), z_text, t, b, positives)
+                + siglip_loss(F.normalize(self.vtcl_pool(z_robot).float(), dim=-1), z_text, t, b, positives)
             ) / 2
         if not terms:
             raise ValueError("every loss is switched off")
