@@ -132,3 +132,50 @@ def test_report_path_and_seed_are_checked_before_any_rollout(tmp_path):
     for args, message in ((["--json", str(tmp_path)], "the report is a file"), (["--json", str(tmp_path / "r.png")], "r.png"), (["--seed", "-1"], "--seed")):
         result = runner.invoke(app, ["eval", "--checkpoint", str(tmp_path / "none"), *args])
         assert result.exit_code == 2 and message in result.output, result.output
+
+
+def test_an_interrupted_eval_keeps_its_finished_trials_and_runs_the_rest(tmp_path, monkeypatch):
+    import v2r.eval as evaluation
+
+    save_checkpoint(tmp_path / "c", constant_policy(Mode.ARM), MICRO, ActionSpace(), extra=DATA)
+    ran = []
+    run_trial = evaluation._run_trial
+    monkeypatch.setattr(evaluation, "_run_trial", lambda job: ran.append(job[0].index) or run_trial(job))
+    kw = dict(suite="paper9", sources=["robot"], trials=3, seed=0, tasks=["open middle drawer"], max_steps=2)
+    log = tmp_path / ".eval.progress.jsonl"
+    whole = evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **kw)
+    lines = log.read_text().splitlines()
+    assert ran == [0, 1, 2] and len(lines) == 4  # the header, then a line per finished trial
+    log.write_text("\n".join(lines[:2]) + "\n" + lines[2][: len(lines[2]) // 2])  # killed while writing trial 1
+    ran.clear()
+    resumed = evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **kw)
+    untimed = [[{k: v for k, v in r.items() if k != "policy_ms"} for r in report["records"]] for report in (whole, resumed)]
+    assert ran == [1, 2] and untimed[0] == untimed[1] and resumed["tables"] == whole["tables"]
+    ran.clear()
+    evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **{**kw, "max_steps": 3})  # another evaluation
+    assert ran == [0, 1, 2]
+    save_checkpoint(tmp_path / "c", constant_policy(Mode.TERMINATE), MICRO, ActionSpace(), extra=DATA)  # other weights, same path
+    ran.clear()
+    evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **{**kw, "max_steps": 3})
+    assert ran == [0, 1, 2]
+
+
+def test_eval_command_removes_its_progress_file_once_the_report_is_written(tmp_path):
+    save_checkpoint(tmp_path / "c", constant_policy(Mode.ARM), MICRO, ActionSpace(), extra=DATA)
+    out = tmp_path / "eval"
+    result = runner.invoke(app, ["eval", "--checkpoint", str(tmp_path / "c"), "--task", "open middle drawer", "--prompts", "robot",
+                                 "--trials", "1", "--max-steps", "2", "--out", str(out), "--no-videos"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in out.iterdir()) == ["eval_paper9.json", "eval_paper9.png"]
+
+
+def test_ctrl_c_in_eval_says_how_to_continue(tmp_path, monkeypatch):
+    import v2r.eval as evaluation
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    save_checkpoint(tmp_path / "c", constant_policy(Mode.ARM), MICRO, ActionSpace(), extra=DATA)
+    monkeypatch.setattr(evaluation, "run_evaluation", interrupted)
+    result = runner.invoke(app, ["eval", "--checkpoint", str(tmp_path / "c"), "--out", str(tmp_path / "eval"), "--no-videos"])
+    assert result.exit_code == 130 and "rerun the same command to continue" in result.output and "Traceback" not in result.output

@@ -411,6 +411,11 @@ def eval_command(
     json_path = json_out or out / f"eval_{suite}.json"
     if json_path.is_dir() or json_path.suffix == ".png":  # found now, not after every rollout has run
         raise UserError(f"--json {json_path}: the report is a file, and its chart goes beside it as {json_path.with_suffix('.png').name}")
+    # every finished trial goes here, so that an interrupted eval, rerun, runs only the rest
+    progress_file = json_path.with_name(f".{json_path.stem}.progress.jsonl")
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    if progress_file.is_file():
+        console.print(f"found {progress_file}: an interrupted eval's finished trials, kept if it was this same evaluation", markup=False)
     columns = (TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TimeRemainingColumn())
     with Progress(*columns, console=console) as bar:
         job = bar.add_task(f"eval {suite}", total=n, rate="")
@@ -421,10 +426,17 @@ def eval_command(
             done["ok"] += sum(r["success"] for r in records)
             bar.update(job, advance=1, rate=f"success so far {done['ok']}/{done['all']}")
 
-        report = run_evaluation(checkpoints, suite=suite, sources=sources, trials=trials, seed=seed, tasks=task, workers=workers,
-                                max_steps=max_steps, precision=precision, decoding=decoding, terminate_after=terminate_after, video_dir=str(out / "videos") if videos else None, progress=advance, device=device)
+        try:
+            report = run_evaluation(checkpoints, suite=suite, sources=sources, trials=trials, seed=seed, tasks=task, workers=workers,
+                                    max_steps=max_steps, precision=precision, decoding=decoding, terminate_after=terminate_after,
+                                    video_dir=str(out / "videos") if videos else None, progress=advance, device=device, progress_file=progress_file)
+        except KeyboardInterrupt:
+            err_console.print(f"[yellow]interrupted[/] after {done['all']} rollouts: rerun the same command to continue "
+                              f"(the finished trials are in {escape(str(progress_file))})")
+            raise typer.Exit(code=130)
     print_tables(report, console)
     write_report(report, json_path)
+    progress_file.unlink(missing_ok=True)
     chart = json_path.with_suffix(".png")
     bar_chart(report, chart)
     console.print(f"report: {json_path}; chart: {chart}" + (f"; videos: {out / 'videos'}" if videos else ""), markup=False)

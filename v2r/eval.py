@@ -14,6 +14,8 @@ the ``paper9`` tasks.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import multiprocessing as mp
 import os
 import re
@@ -26,6 +28,7 @@ import numpy as np
 
 from v2r.actions import resolve_decoding
 from v2r.errors import UserError
+from v2r.files import jsonable
 from v2r.seeds import eval_seed
 
 EVAL_SUITES = ("paper9", "transfer", "no-prompt")
@@ -172,11 +175,16 @@ def model_labels(checkpoints: list[str], metas: list[dict]) -> dict[str, str]:
 def run_evaluation(
     checkpoints: list[str], *, suite: str, sources: list[str], trials: int, seed: int, tasks: list[str] | None = None, workers: int = 1,
     max_steps: int = 120, precision: str = "auto", decoding: str | None = None, terminate_after: int = 1, video_dir: str | None = None,
-    progress=None, device: str = "cpu",
+    progress=None, device: str = "cpu", progress_file: str | Path | None = None,
 ) -> dict:
     """Roll every checkpoint out on every trial → {"protocol", "models", "tables", "records"}. A policy that
     never terminates (BC-Z) runs the full ``max_steps``, as the paper ran it. ``device`` runs the policies
-    (each worker loads its own copy there); the simulator always runs on the CPU."""
+    (each worker loads its own copy there); the simulator always runs on the CPU.
+
+    With ``progress_file``, every finished trial's records are appended to it, and a rerun of the same
+    evaluation (the same protocol, and checkpoints with the same weights) keeps them and runs only the rest;
+    the caller deletes the file once the report is written. ``progress`` is called with each trial's records,
+    the kept ones first."""
     from v2r.checkpoint import read_checkpoint_meta
 
     checkpoints = list(dict.fromkeys(map(str, checkpoints)))
@@ -191,13 +199,27 @@ def run_evaluation(
     render_size, control_hz = render.pop(), hz.pop()
     plan = plan_trials(suite, sources, trials, seed, tasks)
     labels = model_labels(checkpoints, metas)
+    header = {"format": PROGRESS_FORMAT, "checkpoints": {c: _weights_digest(c) for c in checkpoints} if progress_file else {},
+              "protocol": {"suite": suite, "sources": sources, "trials": trials, "seed": seed, "tasks": tasks, "max_steps": max_steps,
+                           "precision": precision, "decoding": decoding, "terminate_after": terminate_after, "videos": video_dir is not None}}
+    kept = _read_progress(progress_file, header) if progress_file else {}
     video_dirs = None
-    if video_dir is not None:  # each model's folder is rewritten whole, so no earlier run's rollouts stay beside these
+    if video_dir is not None:
         video_dirs = {c: str(Path(video_dir) / slug(labels[c])) for c in checkpoints}
-        for d in video_dirs.values():
-            shutil.rmtree(d, ignore_errors=True)
-    jobs = [(t, render_size, control_hz, max_steps, terminate_after, video_dirs) for t in plan]
+        if not kept:  # each model's folder is rewritten whole, so no earlier run's rollouts stay beside these
+            for d in video_dirs.values():
+                shutil.rmtree(d, ignore_errors=True)
     records: list[dict] = []
+    for batch in kept.values():
+        records.extend(batch)
+        if progress:
+            progress(batch)
+    log = None
+    if progress_file:
+        log = open(progress_file, "a" if kept else "w")
+        if not kept:
+            log.write(json.dumps(header) + "\n")
+    jobs = [(t, render_size, control_hz, max_steps, terminate_after, video_dirs) for t in plan if _trial_key(t) not in kept]
     workers = max(1, min(workers, len(jobs)))
     threads = max(1, (os.cpu_count() or 1) // workers)
     if workers == 1:
@@ -210,11 +232,16 @@ def run_evaluation(
     try:
         for batch in iterator:
             records.extend(batch)
+            if log is not None:  # a line per trial: a kill mid-write loses that trial alone
+                log.write(json.dumps({"trial": _trial_key(batch[0]), "records": batch}, default=jsonable) + "\n")
+                log.flush()
             if progress:
                 progress(batch)
     finally:
         if pool is not None:
             pool.terminate()
+        if log is not None:
+            log.close()
         _MODELS.clear()
     for r in records:
         r["model"] = labels[r["checkpoint"]]
@@ -227,6 +254,43 @@ def run_evaluation(
         "tables": summarize(records, suite),
         "records": records,
     }
+
+
+PROGRESS_FORMAT = "v2r-eval-progress/1"
+
+
+def _trial_key(trial) -> tuple:
+    """A trial's name in the progress file: (task, prompt source, index); ``trial`` is a Trial or a record."""
+    get = trial.get if isinstance(trial, dict) else lambda k: getattr(trial, k)
+    return get("task"), get("source"), int(get("index"))
+
+
+def _weights_digest(checkpoint: str) -> str:
+    """SHA-256 of a checkpoint's weights: a path such as ``RUN/checkpoints/last`` may name other weights later."""
+    digest = hashlib.sha256()
+    with open(Path(checkpoint) / "model.safetensors", "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 22), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _read_progress(path: str | Path, header: dict) -> dict[tuple, list[dict]]:
+    """The finished trials of an interrupted run of the same evaluation → {trial key: its records}; nothing
+    if there is none, or if it was another evaluation (its file is then started over)."""
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError:
+        return {}
+    kept = {}
+    try:
+        if not lines or json.loads(lines[0]) != json.loads(json.dumps(header)):
+            return {}
+        for line in lines[1:]:
+            entry = json.loads(line)
+            kept[tuple(entry["trial"])] = entry["records"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        pass  # a line cut short by a kill: the trials before it are whole
+    return kept
 
 
 # ---- tables --------------------------------------------------------------------------------------------

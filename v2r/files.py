@@ -76,10 +76,10 @@ def atomic_file(path: str | os.PathLike, suffix: str | None = None, durable: boo
 
 def write_json_atomic(path: str | os.PathLike, obj) -> None:
     with atomic_file(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=1, default=_jsonable))
+        tmp.write_text(json.dumps(obj, indent=1, default=jsonable))
 
 
-def _jsonable(o):
+def jsonable(o):
     """numpy scalars and arrays, as JSON (simulator results are full of them)."""
     if isinstance(o, np.generic):
         return o.item()
