@@ -151,6 +151,15 @@ def test_an_interrupted_eval_keeps_its_finished_trials_and_runs_the_rest(tmp_pat
     resumed = evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **kw)
     untimed = [[{k: v for k, v in r.items() if k != "policy_ms"} for r in report["records"]] for report in (whole, resumed)]
     assert ran == [1, 2] and untimed[0] == untimed[1] and resumed["tables"] == whole["tables"]
+    lines = log.read_text().splitlines()  # rewritten without the torn line, so a second kill loses only its own trial
+    assert len(lines) == 4 and all(json.loads(line) for line in lines)
+    log.write_text("\n".join(lines[:3]) + "\n" + lines[3][:10])
+    ran.clear()
+    evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **kw)
+    assert ran == [2]
+    ran.clear()
+    evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **kw)  # everything kept: nothing runs
+    assert ran == []
     ran.clear()
     evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **{**kw, "max_steps": 3})  # another evaluation
     assert ran == [0, 1, 2]
@@ -179,3 +188,19 @@ def test_ctrl_c_in_eval_says_how_to_continue(tmp_path, monkeypatch):
     monkeypatch.setattr(evaluation, "run_evaluation", interrupted)
     result = runner.invoke(app, ["eval", "--checkpoint", str(tmp_path / "c"), "--out", str(tmp_path / "eval"), "--no-videos"])
     assert result.exit_code == 130 and "rerun the same command to continue" in result.output and "Traceback" not in result.output
+
+
+def test_a_resumed_eval_keeps_the_kept_trials_videos_and_only_those(tmp_path):
+    from v2r.eval import run_evaluation
+
+    save_checkpoint(tmp_path / "c", constant_policy(Mode.ARM), MICRO, ActionSpace(), extra=DATA)
+    kw = dict(suite="paper9", sources=["robot"], trials=2, seed=0, tasks=["open middle drawer"], max_steps=2,
+              video_dir=str(tmp_path / "videos"), progress_file=tmp_path / ".p.jsonl")
+    run_evaluation([str(tmp_path / "c")], **kw)
+    folder = tmp_path / "videos" / "vid2robot_c"
+    first, second = sorted(p.name for p in folder.iterdir())
+    lines = (tmp_path / ".p.jsonl").read_text().splitlines()
+    (tmp_path / ".p.jsonl").write_text("\n".join(lines[:2]) + "\n")  # killed during trial 1, after its video
+    (folder / second.replace("failure", "success")).mkdir()  # as if trial 1 had come out otherwise before the kill
+    run_evaluation([str(tmp_path / "c")], **kw)
+    assert sorted(p.name for p in folder.iterdir()) == [first, second]

@@ -413,7 +413,6 @@ def eval_command(
         raise UserError(f"--json {json_path}: the report is a file, and its chart goes beside it as {json_path.with_suffix('.png').name}")
     # every finished trial goes here, so that an interrupted eval, rerun, runs only the rest
     progress_file = json_path.with_name(f".{json_path.stem}.progress.jsonl")
-    json_path.parent.mkdir(parents=True, exist_ok=True)
     if progress_file.is_file():
         console.print(f"found {progress_file}: an interrupted eval's finished trials, kept if it was this same evaluation", markup=False)
     columns = (TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TimeRemainingColumn())

@@ -199,16 +199,31 @@ def run_evaluation(
     render_size, control_hz = render.pop(), hz.pop()
     plan = plan_trials(suite, sources, trials, seed, tasks)
     labels = model_labels(checkpoints, metas)
-    header = {"format": PROGRESS_FORMAT, "checkpoints": {c: _weights_digest(c) for c in checkpoints} if progress_file else {},
-              "protocol": {"suite": suite, "sources": sources, "trials": trials, "seed": seed, "tasks": tasks, "max_steps": max_steps,
-                           "precision": precision, "decoding": decoding, "terminate_after": terminate_after, "videos": video_dir is not None}}
-    kept = _read_progress(progress_file, header) if progress_file else {}
+    kept: dict[tuple, list[dict]] = {}
+    if progress_file:
+        import torch
+
+        from v2r.train import native_bf16
+
+        # everything that decides a trial's records: a rerun keeps a trial only if all of it is the same
+        header = {"format": PROGRESS_FORMAT, "checkpoints": {c: _weights_digest(c) for c in checkpoints},
+                  "protocol": {"suite": suite, "sources": sources, "trials": trials, "seed": seed, "tasks": tasks, "max_steps": max_steps,
+                               "precision": precision, "device": device, "native_bf16": native_bf16(torch.device(device)),
+                               "decoding": decoding, "terminate_after": terminate_after, "video_dir": video_dir}}
+        kept = _read_progress(progress_file, header)
     video_dirs = None
     if video_dir is not None:
         video_dirs = {c: str(Path(video_dir) / slug(labels[c])) for c in checkpoints}
-        if not kept:  # each model's folder is rewritten whole, so no earlier run's rollouts stay beside these
-            for d in video_dirs.values():
+        # each model's folder is rewritten whole, so no earlier run's rollouts stay beside these: on a resume,
+        # all but the kept trials' (a trial cut short may have written some of its models' videos)
+        keep = tuple(f"{slug(task)}_{source}_{index}_" for task, source, index in kept)
+        for d in map(Path, video_dirs.values()):
+            if not kept:
                 shutil.rmtree(d, ignore_errors=True)
+            elif d.is_dir():
+                for folder in d.iterdir():
+                    if not folder.name.startswith(keep):
+                        shutil.rmtree(folder, ignore_errors=True)
     records: list[dict] = []
     for batch in kept.values():
         records.extend(batch)
@@ -216,24 +231,29 @@ def run_evaluation(
             progress(batch)
     log = None
     if progress_file:
-        log = open(progress_file, "a" if kept else "w")
-        if not kept:
-            log.write(json.dumps(header) + "\n")
+        Path(progress_file).parent.mkdir(parents=True, exist_ok=True)
+        log = open(progress_file, "w")  # rewritten from the kept trials: a line cut short by a kill goes
+        log.write(json.dumps(header) + "\n")
+        for key, batch in kept.items():
+            log.write(_progress_line(key, batch))
+        log.flush()
     jobs = [(t, render_size, control_hz, max_steps, terminate_after, video_dirs) for t in plan if _trial_key(t) not in kept]
     workers = max(1, min(workers, len(jobs)))
     threads = max(1, (os.cpu_count() or 1) // workers)
-    if workers == 1:
-        _init_worker(checkpoints, threads, precision, decoding, device)
-        iterator = map(_run_trial, jobs)
-        pool = None
-    else:
-        pool = mp.get_context("spawn").Pool(workers, initializer=_init_pool_worker, initargs=(checkpoints, threads, precision, decoding, device))
-        iterator = pool.imap_unordered(_run_trial, jobs)
+    pool = None
     try:
+        if not jobs:
+            iterator = iter(())
+        elif workers == 1:
+            _init_worker(checkpoints, threads, precision, decoding, device)
+            iterator = map(_run_trial, jobs)
+        else:
+            pool = mp.get_context("spawn").Pool(workers, initializer=_init_pool_worker, initargs=(checkpoints, threads, precision, decoding, device))
+            iterator = pool.imap_unordered(_run_trial, jobs)
         for batch in iterator:
             records.extend(batch)
             if log is not None:  # a line per trial: a kill mid-write loses that trial alone
-                log.write(json.dumps({"trial": _trial_key(batch[0]), "records": batch}, default=jsonable) + "\n")
+                log.write(_progress_line(_trial_key(batch[0]), batch))
                 log.flush()
             if progress:
                 progress(batch)
@@ -263,6 +283,10 @@ def _trial_key(trial) -> tuple:
     """A trial's name in the progress file: (task, prompt source, index); ``trial`` is a Trial or a record."""
     get = trial.get if isinstance(trial, dict) else lambda k: getattr(trial, k)
     return get("task"), get("source"), int(get("index"))
+
+
+def _progress_line(key: tuple, records: list[dict]) -> str:
+    return json.dumps({"trial": key, "records": records}, default=jsonable) + "\n"
 
 
 def _weights_digest(checkpoint: str) -> str:
@@ -379,7 +403,7 @@ def bar_chart(report: dict, path: str | Path) -> None:
     width = 0.8 / max(len(rows), 1)
     for i, row in enumerate(rows):
         xs = np.arange(len(cols)) + (i - (len(rows) - 1) / 2) * width
-        ax.bar(xs, [100 * row[c] for c in cols], width, label=f"{row['model']} · {row['prompts']} prompts")
+        ax.bar(xs, [100 * row[c] if row[c] is not None else float("nan") for c in cols], width, label=f"{row['model']} · {row['prompts']} prompts")
     ax.set_xticks(np.arange(len(cols)), cols, rotation=20, ha="right")
     ax.set_ylabel("success %")
     ax.set_ylim(0, 100)
