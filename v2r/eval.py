@@ -28,7 +28,7 @@ import numpy as np
 
 from v2r.actions import resolve_decoding
 from v2r.errors import UserError
-from v2r.files import jsonable
+from v2r.files import atomic_file, jsonable
 from v2r.seeds import eval_seed
 
 EVAL_SUITES = ("paper9", "transfer", "no-prompt")
@@ -231,12 +231,9 @@ def run_evaluation(
             progress(batch)
     log = None
     if progress_file:
-        Path(progress_file).parent.mkdir(parents=True, exist_ok=True)
-        log = open(progress_file, "w")  # rewritten from the kept trials: a line cut short by a kill goes
-        log.write(json.dumps(header) + "\n")
-        for key, batch in kept.items():
-            log.write(_progress_line(key, batch))
-        log.flush()
+        with atomic_file(progress_file) as tmp:  # rewritten from the kept trials: a line cut short by a kill goes
+            tmp.write_text(json.dumps(header) + "\n" + "".join(_progress_line(key, batch) for key, batch in kept.items()))
+        log = open(progress_file, "a")
     jobs = [(t, render_size, control_hz, max_steps, terminate_after, video_dirs) for t in plan if _trial_key(t) not in kept]
     workers = max(1, min(workers, len(jobs)))
     threads = max(1, (os.cpu_count() or 1) // workers)
