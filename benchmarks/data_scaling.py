@@ -4,6 +4,7 @@
         --point 599:1800 examples/results/dev/data600_steps1800_state8_*.json \
         --point 1195:3600:pre-k8 examples/results/dev/pretrained_state8_seed*.json \
             examples/results/dev/shipped_vs_pretrain2400_seed*.json \
+        --point 1195:3600 examples/results/dev/fp32_state8_*.json \
         --point 2392:7200 examples/results/dev/data2400_steps7200_state8_*.json \
         --point 4783:14400 examples/results/dev/data4800_steps14400_state8_*.json \
         --target 0.6 --png examples/results/data_scaling.png

@@ -75,6 +75,8 @@ def main() -> None:
     shared = sorted(set(a) & set(b))
     if not shared:
         raise SystemExit("A and B share no scene: evaluate both with the same --seed, --trials and --prompts")
+    if len(shared) < max(len(a), len(b)):  # the lines above count them; the comparison below cannot
+        print(f"left out of the pairing: {len(a) - len(shared)} scenes only A has, {len(b) - len(shared)} only B has")
     moved = [k for k in shared if a[k]["scene_seed"] != b[k]["scene_seed"]]
     if moved:
         raise SystemExit(f"{len(moved)} scenes have the same trial but another scene seed, e.g. {moved[0]}: "

@@ -31,6 +31,7 @@ def test_pairs_scenes_and_counts_discordant(tmp_path):
     assert out.returncode == 0, out.stderr
     # Five shared scenes: A 3, B 4; scenes 1, 2 and 3 differ, so the standard error is √3.
     assert "5 paired scenes: A 3, B 4, B − A +1, discordant 3, standard error 1.7: +0.6 standard errors" in out.stdout
+    assert "left out of the pairing: 0 scenes only A has, 1 only B has" in out.stdout
     assert "A (runs/a/last): 5 rollouts, reached / grasped / released / success 5 / 3 / 3 / 3, terminated early 2" in out.stdout
 
 
