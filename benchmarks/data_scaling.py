@@ -38,10 +38,20 @@ def parse_point(tokens: list[str]) -> dict:
             "label": parts[2] if len(parts) == 3 else Path(paths[0]).name.split("_seed")[0]}
 
 
+def gain_se(a: dict, b: dict) -> float:
+    """Standard error of the per-doubling gain from size ``a`` to ``b``, paired by scene: √Σ d² / n with d a
+    scene's success at b minus at a (averaged over replicates), which is √discordant / n for single runs, the
+    standard error paired_success.py prints."""
+    diffs = [b["per_scene"][k] - a["per_scene"][k] for k in a["per_scene"]]
+    return math.sqrt(sum(d * d for d in diffs)) / len(diffs) / math.log2(b["episodes"] / a["episodes"])
+
+
 def extrapolate(sizes: list[dict], target: float) -> dict:
     """Per-doubling gains between consecutive sizes, and where the last one leads if held or if it keeps shrinking."""
     gains = [(b["rate"] - a["rate"]) / math.log2(b["episodes"] / a["episodes"]) for a, b in zip(sizes, sizes[1:])]
     last, out = sizes[-1], {"gains": gains}
+    if all("per_scene" in s for s in sizes):
+        out["gain_se"] = [gain_se(a, b) for a, b in zip(sizes, sizes[1:])]
     g = gains[-1]
     if g > 0:
         out["constant_doublings"] = (target - last["rate"]) / g
@@ -76,13 +86,15 @@ def main() -> None:
         same = [p for p in points if p["episodes"] == episodes]
         if len({p["steps"] for p in same}) > 1:
             raise SystemExit(f"the points at {episodes} episodes trained for different steps: replicates must share both")
-        sizes.append({"episodes": episodes, "steps": same[0]["steps"], "rate": sum(p["rate"] for p in same) / len(same)})
+        per_scene = {k: sum(p["records"][k]["success"] for p in same) / len(same) for k in scenes}
+        sizes.append({"episodes": episodes, "steps": same[0]["steps"], "rate": sum(p["rate"] for p in same) / len(same),
+                      "per_scene": per_scene})
     if len(sizes) < 2:
         raise SystemExit("the gain per doubling needs points at two or more data sizes")
     fit = extrapolate(sizes, args.target)
-    for a, b, g in zip(sizes, sizes[1:], fit["gains"]):
+    for a, b, g, se in zip(sizes, sizes[1:], fit["gains"], fit["gain_se"]):
         print(f"{a['episodes']:,} → {b['episodes']:,} episodes: {b['rate']:.1%} from {a['rate']:.1%}, "
-              f"{100 * g:+.1f} points per doubling")
+              f"{100 * g:+.1f} ± {100 * se:.1f} points per doubling (paired SE)")
     last = sizes[-1]
     print(f"extrapolations of the last gain, not measurements, to {args.target:.0%}:")
     if last["rate"] >= args.target:
@@ -91,6 +103,11 @@ def main() -> None:
         d = fit["constant_doublings"]
         print(f"  held constant: {d:.1f} more doublings, about {last['episodes'] * 2 ** d:,.0f} episodes and "
               f"{last['steps'] * 2 ** d:,.0f} steps ({2 ** d:.0f}× the largest point)")
+        g, se = fit["gains"][-1], fit["gain_se"][-1]
+        near, far = (args.target - last["rate"]) / (g + 2 * se), (args.target - last["rate"]) / (g - 2 * se) if g > 2 * se else None
+        print(f"  held constant at ±2 SE of the last gain: {near:.1f} to " + (f"{far:.1f} more doublings, about "
+              f"{last['episodes'] * 2 ** near:,.0f} to {last['episodes'] * 2 ** far:,.0f} episodes" if far else
+              "any number of doublings (the gain's lower end is not above zero)"))
     else:
         print("  held constant: the last doubling gained nothing, so no number of doublings reaches it")
     if "ceiling" in fit:

@@ -26,8 +26,10 @@ def test_gain_per_doubling_and_its_two_extrapolations(tmp_path):
               "--target", "0.6", "--png", png)
     assert out.returncode == 0, out.stderr
     assert "     100    300     4 of   20  20.0%   8.9%  small.json" in out.stdout
-    assert "200 → 400 episodes: 40.0% from 30.0%, +10.0 points per doubling" in out.stdout
+    # scenes 12 and 13 succeed only at 400 episodes: √2 / 20 = 7.1 points, too wide to bound the doublings above
+    assert "200 → 400 episodes: 40.0% from 30.0%, +10.0 ± 7.1 points per doubling (paired SE)" in out.stdout
     assert "held constant: 2.0 more doublings, about 1,600 episodes and 4,800 steps (4× the largest point)" in out.stdout
+    assert "held constant at ±2 SE of the last gain: 0.8 to any number of doublings" in out.stdout
     assert "shrinking: none, the last doubling gained at least as much as the one before" in out.stdout
     assert "levels off" not in out.stdout
     assert png.stat().st_size > 0
@@ -43,7 +45,7 @@ def test_shrinking_gains_level_off_and_replicates_are_averaged(tmp_path):
               "--point", "200:600", report(tmp_path / "b1.json", "runs/b1/last", successes(7)),
               "--point", "400:1200", report(tmp_path / "c.json", "runs/c/last", successes(8)))
     assert out.returncode == 0, out.stderr
-    assert "100 → 200 episodes: 30.0% from 10.0%, +20.0 points per doubling" in out.stdout
+    assert "100 → 200 episodes: 30.0% from 10.0%, +20.0 ± " in out.stdout
     assert "held constant: 2.0 more doublings" in out.stdout
     assert "shrinking by the last ratio (0.50× per doubling): levels off at 50.0%, never reaching 60%" in out.stdout
 
