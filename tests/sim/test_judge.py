@@ -67,3 +67,20 @@ def test_a_small_object_on_the_cabinet_top_is_not_in_the_top_drawer():
         assert not _inside(w, "top", np.array([bx + 0.05, by, bz + cab.HEIGHT + 0.013]))
         assert _inside(w, "top", np.array([bx - 0.09, by, lo[2] + 0.03]))  # on the open drawer's floor
         assert _inside(w, "top", np.array([bx + 0.05, by, lo[2] + 0.03]))  # on its floor, under the cabinet's top
+
+
+def test_close_is_pushed_only_by_touching_that_drawer():
+    """The drawer sliding shut while the arm leans on another part of the cabinet is not the robot pushing it."""
+    from v2r.sim import cabinet as cab
+
+    with Env("close middle drawer", seed=1, image_size=16, n_distractors=0) as env:
+        w, judge = env.world, env.judge
+        bx, by, bz = w.cabinet.base_pos
+        top = np.array([bx + 0.15, by, bz + cab.HEIGHT + 0.02])
+        _go(env, top + [0, 0, 0.1], closedness=1.0)
+        _go(env, top - [0, 0, 0.03], closedness=1.0, steps=10)  # pressing on the cabinet's top
+        assert judge.agent.touching(w.cabinet.body) and not judge.agent.touching(w.cabinet.body, w.cabinet.links["middle"])
+        judge.progress.met[0] = True  # as if it had reached the handle before
+        w.cabinet.set_q(w.client, "middle", w.cabinet.q(w.client, "middle") - 0.08)  # shut by something else
+        judge.update()
+        assert not judge.progress.met[1]

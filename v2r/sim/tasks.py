@@ -278,8 +278,9 @@ class Judge:
         if m[0] and not m[1]:
             if s.verb == "close":
                 q = w.drawer_q(s.drawer)
-                m[1] = self.progress.initial_q - q >= PUSH_MIN and a.touching(
-                    w.cabinet.body, None)
+                drawer = w.cabinet.links[s.drawer]  # its body, and its handle (the next link)
+                m[1] = self.progress.initial_q - q >= PUSH_MIN and (
+                    a.touching(w.cabinet.body, drawer) or a.touching(w.cabinet.body, drawer + 1))
             else:
                 m[1] = held == (body, link)
         if self.first_held is None and held is not None:
