@@ -41,6 +41,7 @@ def test_ablation_trains_each_variant_and_compares_them(tmp_path):
                          warmup_steps=3, mixture="robot=1", tasks=["open middle drawer"], max_steps=2, state_frames=2,
                          console=Console(quiet=True))
     assert [r["per_evaluator"] for r in again["variants"]] == [r["per_evaluator"] for r in report["variants"]]
+    assert sorted(p.name for p in (tmp_path / "abl").glob(".evaluator*")) == [".evaluator0.progress.jsonl", ".evaluator1.progress.jsonl"]
     # the report says what the checkpoints were trained with, not what the rerun's options omit
     assert again["protocol"]["init_vit"] == report["protocol"]["init_vit"] == meta["init_vit"]
     assert again["protocol"]["steps"] == 2 and again["protocol"]["warmup_steps"] == 3

@@ -72,9 +72,10 @@ def run_ablation(
     per_evaluator: dict[str, list[float]] = {n: [] for n in names}
     rollouts = dict.fromkeys(names, 0)
     reports = []
+    logs = evaluator_logs(out, evaluators)  # a rerun keeps their finished trials
     for e in range(evaluators):
         report = run_evaluation(paths, suite="paper9", sources=list(prompts), trials=trials, seed=1000 * seed + e, tasks=tasks,
-                                workers=workers, max_steps=max_steps, decoding=decoding, progress=progress)
+                                workers=workers, max_steps=max_steps, decoding=decoding, progress=progress, progress_file=logs[e])
         reports.append(report["tables"]["success"])
         for name, path in checkpoints.items():
             rs = [r["success"] for r in report["records"] if r["checkpoint"] == path]
@@ -96,6 +97,11 @@ def run_ablation(
         "checkpoints": checkpoints,
         "tables": reports,
     }
+
+
+def evaluator_logs(out: Path, evaluators: int) -> list[Path]:
+    """Each evaluator's progress file (``run_evaluation``): deleted once the report is written."""
+    return [Path(out) / f".evaluator{e}.progress.jsonl" for e in range(evaluators)]
 
 
 def evaluator_std(per_evaluator: list[float]) -> float:

@@ -475,7 +475,7 @@ def ablate(
 
       v2r ablate --data data/paper9 --no-tcc --no-vvcl --no-vtcl --no-aux --evaluators 3 --trials 2 --workers 2
     """
-    from v2r.ablate import ablation_chart, print_ablation, run_ablation
+    from v2r.ablate import ablation_chart, evaluator_logs, print_ablation, run_ablation
     from v2r.eval import write_report
 
     variants = [name for name, on in (("no-aux", no_aux), ("no-tcc", no_tcc), ("no-vvcl", no_vvcl), ("no-vtcl", no_vtcl)) if on]
@@ -488,11 +488,14 @@ def ablate(
                               warmup_steps=warmup_steps, mixture=mixture, seed=seed, init_vit=init_vit, state_frames=state_frames,
                               prompts=tuple(s.strip() for s in prompts.split(",") if s.strip()), workers=workers, decoding=decoding, console=console)
     except KeyboardInterrupt:
-        err_console.print("[yellow]interrupted[/]: rerun the same command to continue (every variant resumes; ablate has no --resume)")
+        err_console.print("[yellow]interrupted[/]: rerun the same command to continue (every variant's training and "
+                          "every finished evaluation trial are kept; ablate has no --resume)")
         raise typer.Exit(code=130)
     print_ablation(report, console)
     write_report(report, out / "ablation.json")
     ablation_chart(report, out / "ablation.png")
+    for log in evaluator_logs(out, evaluators):
+        log.unlink(missing_ok=True)
     console.print(f"report: {out / 'ablation.json'}; chart: {out / 'ablation.png'}", markup=False)
 
 
