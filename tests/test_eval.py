@@ -163,6 +163,11 @@ def test_an_interrupted_eval_keeps_its_finished_trials_and_runs_the_rest(tmp_pat
     ran.clear()
     evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **{**kw, "max_steps": 3})  # another evaluation
     assert ran == [0, 1, 2]
+    code = evaluation._code_digest()
+    monkeypatch.setattr(evaluation, "_code_digest", lambda: "0" * 64)  # the judge or the simulator was edited
+    ran.clear()
+    evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **{**kw, "max_steps": 3})
+    assert ran == [0, 1, 2] and len(code) == 64 and code != "0" * 64
     save_checkpoint(tmp_path / "c", constant_policy(Mode.TERMINATE), MICRO, ActionSpace(), extra=DATA)  # other weights, same path
     ran.clear()
     evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **{**kw, "max_steps": 3})

@@ -206,7 +206,7 @@ def run_evaluation(
         from v2r.train import native_bf16
 
         # everything that decides a trial's records: a rerun keeps a trial only if all of it is the same
-        header = {"format": PROGRESS_FORMAT, "checkpoints": {c: _weights_digest(c) for c in checkpoints},
+        header = {"format": PROGRESS_FORMAT, "code": _code_digest(), "checkpoints": {c: _weights_digest(c) for c in checkpoints},
                   "protocol": {"suite": suite, "sources": sources, "trials": trials, "seed": seed, "tasks": tasks, "max_steps": max_steps,
                                "precision": precision, "device": device, "native_bf16": native_bf16(torch.device(device)),
                                "decoding": decoding, "terminate_after": terminate_after, "video_dir": video_dir}}
@@ -292,6 +292,16 @@ def _weights_digest(checkpoint: str) -> str:
     with open(Path(checkpoint) / "model.safetensors", "rb") as f:
         for chunk in iter(lambda: f.read(1 << 22), b""):
             digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _code_digest() -> str:
+    """SHA-256 of the package's source: the judge, the simulator and the policy all live in it, so records
+    from before any change to it are not kept (a resume after an edit starts over)."""
+    root = Path(__file__).parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
     return digest.hexdigest()
 
 
