@@ -49,14 +49,18 @@ def main() -> None:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--max-steps", type=int, default=120)
-    p.add_argument("--image-size", type=int, default=128, help="camera resolution (the server resizes to the model's)")
+    p.add_argument("--image-size", type=int, default=None,
+                   help="camera resolution (default: the server's camera_size, what its training frames were rendered at)")
     args = p.parse_args()
-    with PolicyClient(args.host, args.port) as client, Env(args.task, args.scene_seed, args.image_size) as env:
+    with PolicyClient(args.host, args.port) as client:
         meta = client.metadata
-        print(f"server: {meta['policy']} ({meta['preset']}), image {meta['image_size']} px")
+        # the camera as the server's training data saw it (a model without a checkpoint sends None)
+        size, control_hz = args.image_size or meta["camera_size"] or 128, meta["control_hz"] or 5.0
+        print(f"server: {meta['policy']} ({meta['preset']}), image {meta['image_size']} px; camera {size} px at {control_hz:g} Hz")
         # sampled here, as the server would, so that a long full-HD phone video is a small message
         prompt = load_prompt(args.prompt, n=meta["prompt_frames"], size=meta["image_size"])
-        print(drive(client, env, prompt, args.max_steps))
+        with Env(args.task, args.scene_seed, size, control_hz=control_hz) as env:
+            print(drive(client, env, prompt, args.max_steps))
 
 
 if __name__ == "__main__":

@@ -210,6 +210,15 @@ def test_example_client_drives_a_pybullet_rollout(server):
     assert out["steps"] >= 1 and "milestones" in out and out["infer_ms"] > 0
 
 
+def test_metadata_gives_the_camera_the_checkpoint_was_trained_with(tmp_path, model):
+    from v2r.checkpoint import save_checkpoint
+
+    save_checkpoint(tmp_path / "c", model, MICRO, ActionSpace(), extra={"data": {"image_size": 96, "control_hz": 10.0}})
+    meta = PolicyRunner.from_checkpoint(tmp_path / "c").metadata()
+    assert (meta["camera_size"], meta["control_hz"], meta["image_size"]) == (96, 10.0, SIZE)
+    assert PolicyRunner(model).metadata()["camera_size"] is None  # no checkpoint, nothing to tell
+
+
 def test_serves_a_bcz_policy():
     from v2r.model.bcz import BCZ
 

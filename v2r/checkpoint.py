@@ -134,6 +134,14 @@ def read_checkpoint_meta(path: str | os.PathLike) -> dict:
     return meta
 
 
+def training_camera(meta: dict) -> tuple[int, float]:
+    """A checkpoint's ``config.json`` → (the side its training frames were rendered at, their control rate in Hz):
+    what a rollout's camera must match (the model resizes to its own ``image_size``; a frame rendered at that
+    size directly differs from a downsampled one at every edge)."""
+    data = meta.get("data", {})
+    return int(data.get("image_size", 128)), float(data.get("control_hz", 5.0))
+
+
 def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[nn.Module, Config, ActionSpace, dict]:
     """Rebuild the policy a checkpoint describes and load its weights → (model in eval mode, config, action
     space, the rest of config.json)."""

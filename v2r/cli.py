@@ -337,7 +337,7 @@ def rollout(
 
       v2r rollout --prompt blank --task "open middle drawer"   (the paper's no-prompt ablation)
     """
-    from v2r.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+    from v2r.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, training_camera
     from v2r.data.prompt import load_prompt
     from v2r.rollout import prepare_for_inference, run_rollout, write_rollout
     from v2r.sim.env import Env
@@ -348,8 +348,7 @@ def rollout(
     m = config.model
     prompts = [load_prompt(p, n=m.prompt_frames, size=m.image_size) for p in prompt]
     model, precision = prepare_for_inference(model, precision, decoding=decoding)
-    data = meta.get("data", {})
-    render_size, control_hz = int(data.get("image_size", 128)), float(data.get("control_hz", 5.0))
+    render_size, control_hz = training_camera(meta)
     with Env(task, scene_seed, render_size, control_hz=control_hz) as env, console.status(escape(f"rolling out {path.name} on {task or 'all objects'}")):
         result = run_rollout(model, env, prompts, max_steps=max_steps, terminate_after=terminate_after)
     summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision, "device": device,
@@ -525,16 +524,16 @@ def serve(
     """
     import asyncio
 
-    from v2r.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+    from v2r.checkpoint import DEFAULT_CHECKPOINT
     from v2r.errors import UserError
     from v2r.serve import PolicyRunner, PolicyServer
     from v2r.train import resolve_device
 
     device = str(resolve_device(device, 0))
     path = checkpoint or DEFAULT_CHECKPOINT
-    model, config, _, _ = load_checkpoint(path, device=device)
-    server = PolicyServer(PolicyRunner(model, precision=precision, device=device, decoding=decoding), host, port, log=lambda msg: console.log(msg, markup=False, highlight=False))  # client text in it
-    console.print(f"serving {path} ({config.preset}, {type(model).__name__}) on {device}; Ctrl-C stops", markup=False)
+    runner = PolicyRunner.from_checkpoint(path, precision=precision, device=device, decoding=decoding)
+    server = PolicyServer(runner, host, port, log=lambda msg: console.log(msg, markup=False, highlight=False))  # client text in it
+    console.print(f"serving {path} ({runner.model.config.preset}, {type(runner.model).__name__}) on {device}; Ctrl-C stops", markup=False)
     try:
         asyncio.run(server.serve())
     except KeyboardInterrupt:

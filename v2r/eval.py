@@ -185,15 +185,14 @@ def run_evaluation(
     evaluation (the same protocol, and checkpoints with the same weights) keeps them and runs only the rest;
     the caller deletes the file once the report is written. ``progress`` is called with each trial's records,
     the kept ones first."""
-    from v2r.checkpoint import read_checkpoint_meta
+    from v2r.checkpoint import read_checkpoint_meta, training_camera
 
     checkpoints = list(dict.fromkeys(map(str, checkpoints)))
     decoding = resolve_decoding(decoding)
     if terminate_after < 1:
         raise UserError(f"--terminate-after must be ≥ 1, got {terminate_after}")
     metas = [read_checkpoint_meta(c) for c in checkpoints]  # fail early, with a clear message, on a bad path
-    render = {int(m.get("data", {}).get("image_size", 128)) for m in metas}
-    hz = {float(m.get("data", {}).get("control_hz", 5.0)) for m in metas}
+    render, hz = ({camera[i] for camera in map(training_camera, metas)} for i in (0, 1))
     if len(render) > 1 or len(hz) > 1:
         raise UserError(f"the checkpoints were trained on data of different image sizes / control rates ({sorted(render)}, {sorted(hz)}): evaluate them separately")
     render_size, control_hz = render.pop(), hz.pop()

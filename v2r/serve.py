@@ -129,7 +129,10 @@ class Session:
 class PolicyRunner:
     """A loaded policy plus the preprocessing a raw request needs; thread-safe (one inference at a time)."""
 
-    def __init__(self, model: torch.nn.Module, precision: str = "auto", device: str = "cpu", decoding: str | None = None):
+    def __init__(self, model: torch.nn.Module, precision: str = "auto", device: str = "cpu", decoding: str | None = None,
+                 camera: tuple[int, float] | None = None):
+        """``camera``: (render side, control Hz) of the training data (``v2r.checkpoint.training_camera``), sent
+        to clients in the metadata so they can match it; None for a model that has no checkpoint."""
         from v2r.rollout import prepare_for_inference
 
         self.device = torch.device(device)
@@ -137,6 +140,14 @@ class PolicyRunner:
         self.lock = threading.Lock()
         m = model.config.model
         self.size, self.prompt_frames = m.image_size, m.prompt_frames
+        self.camera = camera
+
+    @classmethod
+    def from_checkpoint(cls, path, precision: str = "auto", device: str = "cpu", decoding: str | None = None) -> "PolicyRunner":
+        from v2r.checkpoint import load_checkpoint, training_camera
+
+        model, _, _, meta = load_checkpoint(path, device=device)
+        return cls(model, precision=precision, device=device, decoding=decoding, camera=training_camera(meta))
 
     def metadata(self) -> dict:
         m = self.model.config.model
@@ -147,6 +158,9 @@ class PolicyRunner:
             "decoding": getattr(self.model, "decoding", None),
             "preset": self.model.config.preset,
             "image_size": m.image_size,
+            # what the training frames were rendered at, before the resize to image_size, and their rate
+            "camera_size": None if self.camera is None else self.camera[0],
+            "control_hz": None if self.camera is None else self.camera[1],
             "prompt_frames": m.prompt_frames,
             "state_frames": m.state_frames,
             "horizon": m.horizon,
