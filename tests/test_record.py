@@ -81,25 +81,65 @@ def test_rotation_metadata_is_honoured(tmp_path):
     assert rows.sum() < 8 and cols.sum() > 24
 
 
+def variable_rate_video(tmp_path, times, name, codec):
+    """Frames shown at the given times (the last for 1 s), via ffmpeg's concat demuxer."""
+    import cv2
+
+    frames = frames_with_clock(t=len(times))
+    lines = []
+    for i, f in enumerate(frames):
+        p = tmp_path / f"f{i:02d}.png"
+        cv2.imwrite(str(p), f[..., ::-1])
+        dur = (times[i + 1] - times[i]) if i + 1 < len(times) else 1.0
+        lines += [f"file '{p}'", f"duration {dur}"]
+    concat = tmp_path / "list.txt"
+    concat.write_text("\n".join(lines) + f"\nfile '{tmp_path / f'f{len(times) - 1:02d}.png'}'\n")
+    out = tmp_path / name
+    subprocess.run([_ffmpeg(), "-y", "-loglevel", "error", "-f", "concat", "-safe", "0", "-i", str(concat), "-fps_mode", "vfr", *codec, str(out)], check=True)
+    return out
+
+
 def test_variable_frame_rate_samples_by_time(tmp_path):
     # 20 frames in the first second, then 4 frames over the next 4 seconds
     times = np.concatenate([np.arange(20) / 20, 1 + np.arange(1, 5)])
     assert list(sample_by_time(times, 3)) == [0, 20, 23]  # 0 s, 2 s (nearest to 2.5 s), 5 s; by frame number it would be ~12
-    frames = frames_with_clock(t=24)
-    concat = tmp_path / "list.txt"
-    lines = []
-    for i, f in enumerate(frames):
-        p = tmp_path / f"f{i:02d}.png"
-        import cv2
-
-        cv2.imwrite(str(p), f[..., ::-1])
-        dur = (times[i + 1] - times[i]) if i + 1 < len(times) else 1.0
-        lines += [f"file '{p}'", f"duration {dur}"]
-    concat.write_text("\n".join(lines) + f"\nfile '{tmp_path / 'f23.png'}'\n")
-    vfr = tmp_path / "vfr.mp4"
-    subprocess.run([_ffmpeg(), "-y", "-loglevel", "error", "-f", "concat", "-safe", "0", "-i", str(concat), "-fps_mode", "vfr", "-c:v", "libx264", "-pix_fmt", "yuv420p", str(vfr)], check=True)
+    vfr = variable_rate_video(tmp_path, times, "vfr.mp4", CODECS["h264.mp4"])
     clip = read_clip(_record(tmp_path, vfr, "--frames", "3", "--image-size", "32"))
     assert clip.times[1] >= 1.5  # in the slow part; by frame number it would be frame ~12, at 0.6 s
+
+
+def test_a_variable_rate_webm_is_not_taken_for_a_truncated_one(tmp_path):
+    # a webcam that slows down in low light: 30 frames at 30 fps, then 20 at 10 fps. WebM stores no frame count,
+    # and OpenCV's estimate (duration × nominal rate) is nearly twice the frames there are
+    times = np.concatenate([np.arange(30) / 30, 1 + np.arange(20) / 10])
+    webm = variable_rate_video(tmp_path, times, "webcam.webm", CODECS["vp8.webm"])
+    clip = read_clip(_record(tmp_path, webm, "--frames", "4", "--image-size", "32"))
+    assert clip.times[-1] >= times[-1] - 0.05 and clip.meta["decoded_frames"] >= 45  # all of it, to the end
+
+
+def test_only_the_sampled_frames_are_kept(tmp_path, monkeypatch):
+    import v2r.data.prompt as prompt
+
+    video = encode(tmp_path / "v.mp4", frames_with_clock(t=60), CODECS["h264.mp4"])
+    everything = prompt.decode_frames(video, 32)
+    retrieved = []
+    open_video = prompt._open_video
+
+    class Counting:  # the capture, counting the frames converted to pixels
+        def __init__(self, cap):
+            self.cap = cap
+
+        def retrieve(self):
+            retrieved.append(1)
+            return self.cap.retrieve()
+
+        def __getattr__(self, name):
+            return getattr(self.cap, name)
+
+    monkeypatch.setattr(prompt, "_open_video", lambda path: Counting(open_video(path)))
+    clip = prompt.clip_from_video(video, n=5, size=32)
+    idx = sample_by_time(everything[1], 5)
+    assert len(retrieved) == 5 and np.array_equal(clip.frames, everything[0][idx]) and np.array_equal(clip.times, everything[1][idx])
 
 
 def test_trim(tmp_path):
@@ -148,7 +188,8 @@ def test_broken_inputs_get_one_line_errors(tmp_path):
 
 def test_trim_outside_the_video(tmp_path):
     video = encode(tmp_path / "v.mp4", frames_with_clock(), CODECS["h264.mp4"])
-    for args, message in [(["--start", "10"], "past the video's end"), (["--start", "3", "--end", "1"], "is empty")]:
+    for args, message in [(["--start", "10"], "past the video's end"), (["--start", "3", "--end", "1"], "is empty"),
+                          (["--start", "-1"], "--start -1 is not a time"), (["--end", "inf"], "--end inf is not a time")]:
         result = runner.invoke(app, ["record", str(video), "-o", str(tmp_path / "c.safetensors"), *args])
         assert result.exit_code == 2 and message in result.output, result.output
 
@@ -182,6 +223,11 @@ def test_bad_arguments(tmp_path):
     assert result.exit_code == 2 and "--frames 0: a prompt needs at least 2 frames" in result.output
     result = runner.invoke(app, ["record", str(video), "--image-size", "0", "-o", str(tmp_path / "c.safetensors")])
     assert result.exit_code == 2 and "--image-size" in result.output
+    (tmp_path / "d.safetensors").mkdir()
+    result = runner.invoke(app, ["record", str(video), "-o", str(tmp_path / "d.safetensors")])
+    assert result.exit_code == 2 and "is a directory" in result.output and "Traceback" not in result.output
+    result = runner.invoke(app, ["record", str(video), "-o", str(video / "c.safetensors")])  # a parent that is a file
+    assert result.exit_code == 2 and "cannot write there" in result.output and "Traceback" not in result.output, result.output
     assert not (tmp_path / "c.safetensors").exists()
 
 

@@ -286,6 +286,8 @@ def record(
 
     if output.suffix != CLIP_SUFFIX:
         raise UserError(f"{output}: a prompt clip is a {CLIP_SUFFIX} file")
+    if output.is_dir():
+        raise UserError(f"{output}: is a directory; give the clip's file name")
     if (input is None) == (camera is None):
         raise UserError("give either a video file or --camera N")
     if camera is not None and (start is not None or end is not None):
@@ -302,9 +304,12 @@ def record(
     else:
         with console.status(escape(f"decoding {input}")):
             clip = clip_from_video(input, n=n, size=size, start=start, end=end)
-    write_clip(output, clip)
     sheet = output.with_suffix(".png")
-    contact_sheet(clip.frames, sheet, labels=[f"{t:.2f}s" for t in clip.times], scale=max(1, 96 // size))
+    try:  # no permission, a parent that is a file, a full disk: one line, not a traceback
+        write_clip(output, clip)
+        contact_sheet(clip.frames, sheet, labels=[f"{t:.2f}s" for t in clip.times], scale=max(1, 96 // size))
+    except OSError as e:
+        raise UserError(f"{e.filename or output}: cannot write there ({e.strerror or e})") from None
     console.print(f"wrote {output} ({n} frames of {size}×{size}, {clip.times[0]:.2f}–{clip.times[-1]:.2f} s) and {sheet}", markup=False)
 
 

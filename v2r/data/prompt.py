@@ -13,6 +13,7 @@ metadata holds a JSON object ``v2r`` with the format, source file, trim range, s
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,12 +48,7 @@ def square_resize(frame: np.ndarray, size: int) -> np.ndarray:
     return cv2.resize(square, (size, size), interpolation=interp)
 
 
-def decode_frames(path: str | os.PathLike, size: int, start: float | None = None, end: float | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Decode a video's frames in [start, end] seconds, each resized on the fly with ``square_resize``, so memory
-    is the frames in range at ``size`` (12 KB each at 64 px, 150 KB at 224), whatever the source resolution →
-    (frames (T, size, size, 3), times (T,), info)."""
-    cv2 = import_cv2()
-
+def _checked_video_path(path: str | os.PathLike, start: float | None, end: float | None) -> Path:
     path = Path(path)
     if not path.exists():
         raise VideoError(f"{path}: no such file")
@@ -60,46 +56,90 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
         raise VideoError(f"{path}: not a file")
     if path.stat().st_size == 0:
         raise VideoError(f"{path}: the file is empty (0 bytes)")
+    for name, value in (("--start", start), ("--end", end)):
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise VideoError(f"{path}: trim {name} {value:g} is not a time in the video (seconds ≥ 0)")
     if start is not None and end is not None and end <= start:
         raise VideoError(f"{path}: trim range --start {start:g} to --end {end:g} is empty")
+    return path
+
+
+def _open_video(path: Path):
+    cv2 = import_cv2()
+
     cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    if not cap.isOpened():
+        cap.release()
+        raise VideoError(f"{path}: not a readable video (unknown format, or the file is corrupt or truncated)")
+    return cap
+
+
+def decode_frames(path: str | os.PathLike, size: int, start: float | None = None, end: float | None = None,
+                  n: int | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Decode a video's frames in [start, end] seconds, each resized with ``square_resize`` → (frames (T, size,
+    size, 3), times (T,), info). With ``n``, only the n frames ``sample_by_time`` picks are kept (T = n), so
+    memory is n frames whatever the video's length and resolution.
+
+    Two passes: the first reads every frame's timestamp (a variable-frame-rate video has no other index of its
+    frames' times), the second converts and resizes only the frames kept."""
+    cv2 = import_cv2()
+
+    path = _checked_video_path(path, start, end)
+    cap = _open_video(path)
     try:
-        if not cap.isOpened():
-            raise VideoError(f"{path}: not a readable video (unknown format, or the file is corrupt or truncated)")
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         expected = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        frames, times = [], []
-        decoded, last_time, source_size, past_end = 0, 0.0, None, False
-        while True:
-            ok, bgr = cap.read()
-            if not ok:
-                break
-            decoded += 1
+        times, numbers = [], []  # of the frames in range, and their frame numbers
+        decoded, last_time, past_end = 0, 0.0, False
+        while cap.grab():
             t = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
-            if decoded > 1 and t <= last_time:  # some containers report no timestamps: fall back to fps
-                t = last_time + (1.0 / fps if fps > 0 else 1.0 / 30)
+            if decoded > 0:  # a container without timestamps reports 0: count frames; a repeated one keeps its order
+                t = max(t if t > 0 else decoded / (fps if fps > 0 else 30.0), last_time + 1e-6)
+            decoded += 1
             last_time = t
-            source_size = (bgr.shape[1], bgr.shape[0])
             if end is not None and t > end + 1e-6:  # the rest is not needed, nor decoded
                 past_end = True
                 break
             if start is None or t >= start - 1e-6:
-                frames.append(square_resize(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), size))
                 times.append(t)
+                numbers.append(decoded - 1)
     finally:
         cap.release()
     if decoded == 0:
         raise VideoError(f"{path}: no decodable frames (not a video, or the file is corrupt)")
-    if not past_end and expected > 0 and decoded < 0.9 * expected:
-        raise VideoError(f"{path}: truncated or corrupt: decoded {decoded} of {expected} frames")
+    if decoded == 1 and not past_end:
+        raise VideoError(f"{path}: only 1 decodable frame (a still image, or audio with cover art?); a prompt needs at least 2")
+    # Truncation shows as frames missing at the end. By time, not by frame count: a WebM or MKV stores no count,
+    # so OpenCV's (duration × nominal fps) overstates a variable-rate recording's, such as a webcam's.
+    duration = expected / fps if expected > 0 and fps > 0 else None
+    if not past_end and duration is not None and last_time + 1.0 / fps < 0.9 * duration:
+        raise VideoError(f"{path}: truncated or corrupt: frames end at {last_time:.2f} s of its {duration:.2f} s")
     if start is not None and start > last_time:
         raise VideoError(f"{path}: --start {start:g} s is past the video's end ({last_time:.2f} s)")
-    if (start is not None or end is not None) and not frames:
+    if (start is not None or end is not None) and not times:
         raise VideoError(f"{path}: trim range {start or 0:g}–{end if end is not None else last_time:g} s holds no frame of the video (0–{last_time:.2f} s)")
-    if len(frames) < 2:
-        raise VideoError(f"{path}: only {len(frames)} decodable frame{'s' if len(frames) != 1 else ''} in range; a prompt needs at least 2")
+    if len(times) < 2:
+        raise VideoError(f"{path}: only {len(times)} decodable frame{'s' if len(times) != 1 else ''} in range; a prompt needs at least 2")
+    keep = np.arange(len(times)) if n is None else sample_by_time(np.asarray(times), n)
+    wanted = {numbers[i] for i in keep}
+    frames, source_size = {}, None
+    cap = _open_video(path)
+    try:
+        for number in range(max(wanted) + 1):
+            if not cap.grab():
+                break
+            if number in wanted:
+                ok, bgr = cap.retrieve()
+                if not ok:
+                    break
+                source_size = (bgr.shape[1], bgr.shape[0])
+                frames[number] = square_resize(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), size)
+    finally:
+        cap.release()
+    if len(frames) < len(wanted):
+        raise VideoError(f"{path}: frame {min(wanted - set(frames))} decoded once but not twice (the file is corrupt)")
     info = {"fps": fps, "decoded_frames": decoded, "source_size": list(source_size), "duration": None if past_end else last_time}
-    return np.stack(frames), np.asarray(times, np.float64), info
+    return np.stack([frames[numbers[i]] for i in keep]), np.asarray(times, np.float64)[keep], info
 
 
 def sample_by_time(times: np.ndarray, n: int) -> np.ndarray:
@@ -114,13 +154,16 @@ def sample_by_time(times: np.ndarray, n: int) -> np.ndarray:
 
 def clip_from_frames(frames: np.ndarray, times: np.ndarray, *, n: int, meta: dict) -> PromptClip:
     idx = sample_by_time(times, n)
-    meta = {"format": CLIP_FORMAT, **meta, "frames": n, "image_size": int(frames.shape[1])}
-    return PromptClip(frames=frames[idx], times=times[idx], meta=meta)
+    return _clip(frames[idx], times[idx], meta)
+
+
+def _clip(frames: np.ndarray, times: np.ndarray, meta: dict) -> PromptClip:
+    return PromptClip(frames=frames, times=times, meta={"format": CLIP_FORMAT, **meta, "frames": len(frames), "image_size": int(frames.shape[1])})
 
 
 def clip_from_video(path: str | os.PathLike, *, n: int, size: int, start: float | None = None, end: float | None = None) -> PromptClip:
-    frames, times, info = decode_frames(path, size, start, end)
-    return clip_from_frames(frames, times, n=n, meta={"source": str(path), "start": start, "end": end, **info})
+    frames, times, info = decode_frames(path, size, start, end, n=n)
+    return _clip(frames, times, {"source": str(path), "start": start, "end": end, **info})
 
 
 def capture_camera(index: int, seconds: float, size: int, on_frame=None) -> tuple[np.ndarray, np.ndarray, dict]:
