@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -93,7 +94,9 @@ def test_never_terminates():
     out = model.act(episode, torch.zeros(m.image_size, m.image_size, 3, dtype=torch.uint8))
     assert out["actions"].shape == (m.horizon, 11) and torch.all(out["actions"][:, 0] == Mode.ARM)
     half_bin = torch.tensor(ActionSpace().bin_width[8:], dtype=torch.float32) / 2
-    assert torch.all(out["actions"][:, 8:].abs() <= half_bin + 1e-6)  # the base stays still (its bin centre)
+    assert torch.all(out["actions"][:, 8:].abs() <= half_bin + 1e-6)  # the base stays still
+    open_, closed = (float(ActionSpace().from_bins(np.full(11, b))[7]) for b in (0, 255))
+    assert set(out["actions"][:, 7].tolist()) <= {open_, closed}  # the gripper is a switch, never half closed
 
 
 def test_checkpoint_round_trip(tmp_path):

@@ -191,7 +191,9 @@ class BCZ(nn.Module):
         out = torch.zeros(*raw.shape[:-1], 11, device=raw.device)
         out[..., 0] = float(Mode.ARM)
         out[..., ARM] = raw[..., :6].float() * self.arm_half + self.arm_mid
-        out[..., GRIPPER] = torch.sigmoid(raw[..., 6].float())
+        # a switch, as for Vid2Robot (v2r.actions.ARGMAX_ALWAYS): every demonstration's gripper is 0 or 1, and
+        # an unsure one executed as its probability is a half-closed gripper that holds nothing
+        out[..., GRIPPER] = (raw[..., 6] > 0).float()
         return out
 
     # ---- inference: the interface rollout, eval and serve use ------------------------------------------
