@@ -54,8 +54,9 @@ def main() -> None:
     args = p.parse_args()
     with PolicyClient(args.host, args.port) as client:
         meta = client.metadata
-        # the camera as the server's training data saw it (a model without a checkpoint sends None)
-        size, control_hz = args.image_size or meta["camera_size"] or 128, meta["control_hz"] or 5.0
+        # the camera as the server's training data saw it (None or absent: a model without a checkpoint, or
+        # another server)
+        size, control_hz = args.image_size or meta.get("camera_size") or 128, meta.get("control_hz") or 5.0
         print(f"server: {meta['policy']} ({meta['preset']}), image {meta['image_size']} px; camera {size} px at {control_hz:g} Hz")
         # sampled here, as the server would, so that a long full-HD phone video is a small message
         prompt = load_prompt(args.prompt, n=meta["prompt_frames"], size=meta["image_size"])

@@ -163,15 +163,30 @@ def test_an_interrupted_eval_keeps_its_finished_trials_and_runs_the_rest(tmp_pat
     ran.clear()
     evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **{**kw, "max_steps": 3})  # another evaluation
     assert ran == [0, 1, 2]
-    code = evaluation._code_digest()
     monkeypatch.setattr(evaluation, "_code_digest", lambda: "0" * 64)  # the judge or the simulator was edited
     ran.clear()
     evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **{**kw, "max_steps": 3})
-    assert ran == [0, 1, 2] and len(code) == 64 and code != "0" * 64
+    assert ran == [0, 1, 2]
     save_checkpoint(tmp_path / "c", constant_policy(Mode.TERMINATE), MICRO, ActionSpace(), extra=DATA)  # other weights, same path
     ran.clear()
     evaluation.run_evaluation([str(tmp_path / "c")], progress_file=log, **{**kw, "max_steps": 3})
     assert ran == [0, 1, 2]
+
+
+def test_the_code_digest_changes_with_any_source_file(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    import v2r
+    from v2r.eval import _code_digest
+
+    copy = tmp_path / "v2r"
+    shutil.copytree(Path(v2r.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = _code_digest(copy)
+    assert before == _code_digest(Path(v2r.__file__).parent)
+    judge = copy / "sim" / "tasks.py"
+    judge.write_text(judge.read_text().replace("NEAR_DIST", "NEAR_DIST ", 1))
+    assert _code_digest(copy) != before
 
 
 def test_eval_command_removes_its_progress_file_once_the_report_is_written(tmp_path):

@@ -118,11 +118,17 @@ def test_a_variable_rate_webm_is_not_taken_for_a_truncated_one(tmp_path):
 
 
 def test_only_the_sampled_frames_are_kept(tmp_path, monkeypatch):
+    import cv2
+
     import v2r.data.prompt as prompt
 
     video = encode(tmp_path / "v.mp4", frames_with_clock(t=60), CODECS["h264.mp4"])
-    everything = prompt.decode_frames(video, 32)
-    retrieved = []
+    cap, frames, times = cv2.VideoCapture(str(video), cv2.CAP_FFMPEG), [], []  # every frame, the plain way
+    while (frame := cap.read())[0]:
+        frames.append(prompt.square_resize(cv2.cvtColor(frame[1], cv2.COLOR_BGR2RGB), 32))
+        times.append(cap.get(cv2.CAP_PROP_POS_MSEC) / 1000)
+    cap.release()
+    converted = []
     open_video = prompt._open_video
 
     class Counting:  # the capture, counting the frames converted to pixels
@@ -130,16 +136,20 @@ def test_only_the_sampled_frames_are_kept(tmp_path, monkeypatch):
             self.cap = cap
 
         def retrieve(self):
-            retrieved.append(1)
+            converted.append(1)
             return self.cap.retrieve()
+
+        def read(self):
+            converted.append(1)
+            return self.cap.read()
 
         def __getattr__(self, name):
             return getattr(self.cap, name)
 
     monkeypatch.setattr(prompt, "_open_video", lambda path: Counting(open_video(path)))
     clip = prompt.clip_from_video(video, n=5, size=32)
-    idx = sample_by_time(everything[1], 5)
-    assert len(retrieved) == 5 and np.array_equal(clip.frames, everything[0][idx]) and np.array_equal(clip.times, everything[1][idx])
+    idx = sample_by_time(np.asarray(times), 5)
+    assert len(converted) == 5 and np.array_equal(clip.frames, np.stack(frames)[idx]) and np.allclose(clip.times, np.asarray(times)[idx])
 
 
 def test_trim(tmp_path):
@@ -226,8 +236,8 @@ def test_bad_arguments(tmp_path):
     (tmp_path / "d.safetensors").mkdir()
     result = runner.invoke(app, ["record", str(video), "-o", str(tmp_path / "d.safetensors")])
     assert result.exit_code == 2 and "is a directory" in result.output and "Traceback" not in result.output
-    result = runner.invoke(app, ["record", str(video), "-o", str(video / "c.safetensors")])  # a parent that is a file
-    assert result.exit_code == 2 and "cannot write there" in result.output and "Traceback" not in result.output, result.output
+    result = runner.invoke(app, ["record", str(video), "-o", str(video / "new" / "c.safetensors")])  # a parent that is a file
+    assert result.exit_code == 2 and "v.mp4 is a file, not a folder" in result.output.replace("\n", ""), result.output
     assert not (tmp_path / "c.safetensors").exists()
 
 

@@ -281,13 +281,16 @@ def record(
       v2r record --camera 0 --seconds 8 -o webcam.safetensors
     """
     from v2r.config import get_preset
+    from safetensors import SafetensorError
+
     from v2r.data.prompt import CLIP_SUFFIX, capture_camera, clip_from_frames, clip_from_video, contact_sheet, write_clip
     from v2r.errors import UserError
+    from v2r.files import unwritable_reason
 
     if output.suffix != CLIP_SUFFIX:
         raise UserError(f"{output}: a prompt clip is a {CLIP_SUFFIX} file")
-    if output.is_dir():
-        raise UserError(f"{output}: is a directory; give the clip's file name")
+    if reason := unwritable_reason(output):
+        raise UserError(f"{output}: {reason}")
     if (input is None) == (camera is None):
         raise UserError("give either a video file or --camera N")
     if camera is not None and (start is not None or end is not None):
@@ -305,11 +308,11 @@ def record(
         with console.status(escape(f"decoding {input}")):
             clip = clip_from_video(input, n=n, size=size, start=start, end=end)
     sheet = output.with_suffix(".png")
-    try:  # no permission, a parent that is a file, a full disk: one line, not a traceback
+    try:  # a full disk, or a folder changed while decoding: one line, not a traceback
         write_clip(output, clip)
         contact_sheet(clip.frames, sheet, labels=[f"{t:.2f}s" for t in clip.times], scale=max(1, 96 // size))
-    except OSError as e:
-        raise UserError(f"{e.filename or output}: cannot write there ({e.strerror or e})") from None
+    except (OSError, SafetensorError) as e:
+        raise UserError(f"{output}: cannot write the clip ({e})") from None
     console.print(f"wrote {output} ({n} frames of {size}×{size}, {clip.times[0]:.2f}–{clip.times[-1]:.2f} s) and {sheet}", markup=False)
 
 

@@ -294,10 +294,9 @@ def _weights_digest(checkpoint: str) -> str:
     return digest.hexdigest()
 
 
-def _code_digest() -> str:
+def _code_digest(root: Path = Path(__file__).parent) -> str:
     """SHA-256 of the package's source: the judge, the simulator and the policy all live in it, so records
     from before any change to it are not kept (a resume after an edit starts over)."""
-    root = Path(__file__).parent
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")

@@ -74,6 +74,21 @@ def atomic_file(path: str | os.PathLike, suffix: str | None = None, durable: boo
         tmp.unlink(missing_ok=True)
 
 
+def unwritable_reason(path: str | os.PathLike) -> str | None:
+    """Why a file cannot be written at ``path``, or None: checked before long work, so that it is not lost."""
+    path = Path(path)
+    if path.is_dir():
+        return "is a directory; give a file name"
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent  # atomic_file creates the missing ones
+    if not folder.is_dir():
+        return f"{folder} is a file, not a folder"
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return f"no permission to write in {folder}"
+    return None
+
+
 def write_json_atomic(path: str | os.PathLike, obj) -> None:
     with atomic_file(path) as tmp:
         tmp.write_text(json.dumps(obj, indent=1, default=jsonable))

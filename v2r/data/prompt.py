@@ -89,10 +89,11 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
     try:
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         expected = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        times, numbers = [], []  # of the frames in range, and their frame numbers
+        times, numbers, stamps = [], [], []  # of the frames in range: times, frame numbers, reported timestamps
         decoded, last_time, past_end = 0, 0.0, False
         while cap.grab():
-            t = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+            stamp = cap.get(cv2.CAP_PROP_POS_MSEC)
+            t = stamp / 1000.0
             if decoded > 0:  # a container without timestamps reports 0: count frames; a repeated one keeps its order
                 t = max(t if t > 0 else decoded / (fps if fps > 0 else 30.0), last_time + 1e-6)
             decoded += 1
@@ -103,17 +104,17 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
             if start is None or t >= start - 1e-6:
                 times.append(t)
                 numbers.append(decoded - 1)
+                stamps.append(stamp)
     finally:
         cap.release()
     if decoded == 0:
         raise VideoError(f"{path}: no decodable frames (not a video, or the file is corrupt)")
     if decoded == 1 and not past_end:
         raise VideoError(f"{path}: only 1 decodable frame (a still image, or audio with cover art?); a prompt needs at least 2")
-    # Truncation shows as frames missing at the end. By time, not by frame count: a WebM or MKV stores no count,
-    # so OpenCV's (duration × nominal fps) overstates a variable-rate recording's, such as a webcam's.
-    duration = expected / fps if expected > 0 and fps > 0 else None
-    if not past_end and duration is not None and last_time + 1.0 / fps < 0.9 * duration:
-        raise VideoError(f"{path}: truncated or corrupt: frames end at {last_time:.2f} s of its {duration:.2f} s")
+    # Truncation shows as fewer frames than the container lists. WebM and MKV list none: OpenCV's estimate (the
+    # file's duration, audio included, × the nominal rate) overstates a variable-rate webcam recording's.
+    if not past_end and path.suffix.lower() not in (".webm", ".mkv") and expected > 0 and decoded < 0.9 * expected:
+        raise VideoError(f"{path}: truncated or corrupt: decoded {decoded} of {expected} frames")
     if start is not None and start > last_time:
         raise VideoError(f"{path}: --start {start:g} s is past the video's end ({last_time:.2f} s)")
     if (start is not None or end is not None) and not times:
@@ -121,7 +122,7 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
     if len(times) < 2:
         raise VideoError(f"{path}: only {len(times)} decodable frame{'s' if len(times) != 1 else ''} in range; a prompt needs at least 2")
     keep = np.arange(len(times)) if n is None else sample_by_time(np.asarray(times), n)
-    wanted = {numbers[i] for i in keep}
+    wanted = {numbers[i]: stamps[i] for i in keep}
     frames, source_size = {}, None
     cap = _open_video(path)
     try:
@@ -130,14 +131,14 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
                 break
             if number in wanted:
                 ok, bgr = cap.retrieve()
-                if not ok:
-                    break
+                if not ok or abs(cap.get(cv2.CAP_PROP_POS_MSEC) - wanted[number]) > 0.5:
+                    break  # a frame that will not convert, or a second pass that does not see the frames the first saw
                 source_size = (bgr.shape[1], bgr.shape[0])
                 frames[number] = square_resize(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), size)
     finally:
         cap.release()
     if len(frames) < len(wanted):
-        raise VideoError(f"{path}: frame {min(wanted - set(frames))} decoded once but not twice (the file is corrupt)")
+        raise VideoError(f"{path}: frame {min(set(wanted) - set(frames))} did not decode the same way twice (the file is corrupt)")
     info = {"fps": fps, "decoded_frames": decoded, "source_size": list(source_size), "duration": None if past_end else last_time}
     return np.stack([frames[numbers[i]] for i in keep]), np.asarray(times, np.float64)[keep], info
 
