@@ -192,10 +192,10 @@ def run_evaluation(
     if terminate_after < 1:
         raise UserError(f"--terminate-after must be ≥ 1, got {terminate_after}")
     metas = [read_checkpoint_meta(c) for c in checkpoints]  # fail early, with a clear message, on a bad path
-    render, hz = ({camera[i] for camera in map(training_camera, metas)} for i in (0, 1))
-    if len(render) > 1 or len(hz) > 1:
-        raise UserError(f"the checkpoints were trained on data of different image sizes / control rates ({sorted(render)}, {sorted(hz)}): evaluate them separately")
-    render_size, control_hz = render.pop(), hz.pop()
+    cameras = sorted({training_camera(m) for m in metas})
+    if len(cameras) > 1:
+        raise UserError(f"the checkpoints were trained on data of different image sizes / control rates ({cameras}): evaluate them separately")
+    render_size, control_hz = cameras[0]
     plan = plan_trials(suite, sources, trials, seed, tasks)
     labels = model_labels(checkpoints, metas)
     kept: dict[tuple, list[dict]] = {}
