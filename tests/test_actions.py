@@ -89,3 +89,20 @@ def test_an_unsure_policy_moves_under_expectation_and_stands_still_under_argmax(
     assert abs(out["argmax"][1]) < space.bin_width[1]
     assert 0.02 < out["expectation"][1] < 0.04
     assert out["expectation"][7] == out["argmax"][7] and out["expectation"][0] == out["argmax"][0]
+
+
+def test_the_ensemble_of_chunks_averages_what_each_chunk_predicted_for_the_same_step():
+    from v2r.actions import ensemble_chunks
+
+    g = torch.Generator().manual_seed(3)
+    chunks = [torch.rand(4, ACTION_DIM, 8, generator=g).softmax(-1) for _ in range(5)]
+    for n in (1, 2, 4):  # fewer chunks than the horizon at an episode's start
+        out = ensemble_chunks(chunks[:n])
+        newest = chunks[n - 1]
+        for j in range(4):
+            # the chunk of `age` steps ago predicted this step's j-th successor at its row age + j
+            expected = torch.stack([chunks[n - 1 - age][age + j] for age in range(n) if age + j < 4]).mean(0)
+            torch.testing.assert_close(out[j], expected)
+        torch.testing.assert_close(out[3], newest[3])  # only the newest chunk reaches that far
+        torch.testing.assert_close(out.sum(-1), torch.ones(4, ACTION_DIM))
+    assert not torch.allclose(ensemble_chunks(chunks[:4])[0], chunks[3][0])

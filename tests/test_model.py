@@ -198,7 +198,7 @@ def test_decoding_is_chosen_at_inference_time():
     prompt = torch.randint(0, 256, (m.prompt_frames, m.image_size, m.image_size, 3), generator=g, dtype=torch.uint8)
     state = torch.randint(0, 256, (m.state_frames, m.image_size, m.image_size, 3), generator=g, dtype=torch.uint8)
     model = make_model()
-    assert model.decoding == "expectation"
+    assert model.decoding == "ensemble"
     model, _ = prepare_for_inference(model, "fp32", decoding="argmax")
     out = model.predict(prompt, state)
     assert torch.equal(out["actions"], model.action_space.from_bins(out["bins"]))
@@ -207,6 +207,32 @@ def test_decoding_is_chosen_at_inference_time():
     torch.testing.assert_close(model.predict(prompt, state)["actions"], decode_logits(logits, model.action_space)["actions"])
     with pytest.raises(UserError, match="--decoding"):
         prepare_for_inference(make_model(), "fp32", decoding="median")
+
+
+def test_ensemble_decoding_mixes_the_last_chunks_of_its_own_episode():
+    from v2r.actions import decode_logits, ensemble_chunks
+
+    m = MICRO.model
+    g = torch.Generator().manual_seed(5)
+    prompt = torch.randint(0, 256, (m.prompt_frames, m.image_size, m.image_size, 3), generator=g, dtype=torch.uint8)
+    frames = torch.randint(0, 256, (6, m.image_size, m.image_size, 3), generator=g, dtype=torch.uint8)
+    model = make_model().eval()
+    z_prompt = model.prompt_resampler(model.encode_images(prompt[None]))
+    episode, chunks = model.start_episode(prompt), []
+    for t in range(len(frames)):
+        window = torch.stack([frames[max(i, 0)] for i in range(t - m.state_frames + 1, t + 1)])
+        logits = model.action_logits(model.encode_images(window[None]), z_prompt)[0]
+        chunks.append(logits.softmax(-1))
+        model.decoding = "ensemble"
+        out = model.act(episode, frames[t])
+        expected = decode_logits(ensemble_chunks(chunks[-m.horizon:]).log(), model.action_space, "expectation")
+        torch.testing.assert_close(out["actions"], expected["actions"])
+        model.decoding = "expectation"
+        alone = decode_logits(logits, model.action_space)
+        if t == 0:  # one chunk: the same as expectation
+            torch.testing.assert_close(out["actions"], alone["actions"])
+    assert not torch.allclose(out["actions"], alone["actions"])
+    assert len(episode.chunks) == m.horizon and not model.start_episode(prompt).chunks  # a new episode starts afresh
 
 
 def test_position_and_time_embeddings_start_from_sine_cosine_tables():

@@ -310,6 +310,44 @@ def test_init_vit_loads_pretrained_encoder_weights(data, tmp_path):
     assert train(_opts(data, tmp_path / "run", steps=3, lr=1e-9, resume=True, init_vit=tmp_path / "vit.safetensors")).step == 3
 
 
+def test_init_from_starts_a_new_run_from_a_trained_policy(data, tmp_path):
+    import hashlib
+
+    from rich.console import Console
+    from safetensors.torch import load_file
+
+    source = train(_opts(data, tmp_path / "source", steps=2)).checkpoint
+    digest = hashlib.sha256((source / "model.safetensors").read_bytes()).hexdigest()
+    console = Console(record=True, width=300)
+    result = train(_opts(data, tmp_path / "warm", steps=1, lr=1e-9, init_from=source), console)
+    # its weights, a fresh schedule from step 0 (the warmup's first rate), and a record of where it started
+    start, warm = load_file(str(source / "model.safetensors")), load_file(str(result.checkpoint / "model.safetensors"))
+    assert start.keys() == warm.keys() and all(torch.allclose(warm[k], v, atol=1e-6) for k, v in start.items())
+    assert _lines(tmp_path / "warm")[0]["lr"] == pytest.approx(1e-9 / SMALL.train.warmup_steps)
+    record = json.loads((result.checkpoint / "config.json").read_text())["init_from"]
+    assert record["sha256"] == digest and record["step"] == 2 and record["path"] == str(source.resolve())
+    assert "another dataset" not in console.export_text()  # the same dataset splits alike
+    # a resume keeps the record, and refuses another starting point
+    resumed = train(_opts(data, tmp_path / "warm", steps=2, lr=1e-9, resume=True, init_from=source))
+    assert json.loads((resumed.checkpoint / "config.json").read_text())["init_from"]["sha256"] == digest
+    with pytest.raises(UserError, match="resume without --init-from"):
+        train(_opts(data, tmp_path / "warm", steps=3, lr=1e-9, resume=True, init_from=resumed.checkpoint))
+    # the model is the checkpoint's; a different one asked for, another policy or a second start are refused
+    with pytest.raises(UserError, match="model.state_frames"):
+        train(_opts(data, tmp_path / "w2", steps=1, init_from=source, state_frames=3))
+    with pytest.raises(UserError, match="not 'bcz'"):
+        train(_opts(data, tmp_path / "w3", steps=1, init_from=source, policy="bcz"))
+    with pytest.raises(UserError, match="give one of them"):
+        train(_opts(data, tmp_path / "w4", steps=1, init_from=source, init_vit=tmp_path / "vit.safetensors"))
+    with pytest.raises(UserError, match="no such checkpoint"):
+        train(_opts(data, tmp_path / "w5", steps=1, init_from=tmp_path / "missing"))
+    # on another dataset its validation split may hold the checkpoint's training episodes, which is said
+    other = make_dataset(tmp_path / "other", tasks=("open drawer", "pick can", "knock bottle"), robots_per_task=5)
+    console = Console(record=True, width=300)
+    train(TrainOptions(data=other, out=tmp_path / "w6", config=SMALL, cache_dir=other / "cache", steps=1, init_from=source), console)
+    assert "trained on another dataset" in console.export_text()
+
+
 def test_validation_episodes_the_encoder_was_pretrained_on_are_counted(data, tmp_path):
     from rich.console import Console
     from safetensors.torch import save_file

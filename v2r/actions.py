@@ -110,8 +110,8 @@ def make_action(
 
 
 # ---- decoding the policy's bin distributions into an action ----------------------------------------------
-DECODINGS = ("expectation", "argmax")
-DEFAULT_DECODING = "expectation"
+DECODINGS = ("expectation", "argmax", "ensemble")
+DEFAULT_DECODING = "ensemble"
 # Dimensions that are switches rather than quantities: mode is categorical, and closedness is 0 or 1 in every
 # demonstration (the mean of an unsure gripper is a half-closed one that holds nothing).
 ARGMAX_ALWAYS = (ACTION_NAMES.index("mode"), ACTION_NAMES.index("closedness"))
@@ -124,21 +124,39 @@ def resolve_decoding(decoding: str | None) -> str:
     if decoding is None:
         return DEFAULT_DECODING
     if decoding not in DECODINGS:
-        raise UserError(f"--decoding {decoding!r}: choose {' or '.join(DECODINGS)}")
+        raise UserError(f"--decoding {decoding!r}: choose {', '.join(DECODINGS[:-1])} or {DECODINGS[-1]}")
     return decoding
+
+
+def ensemble_chunks(chunks: list[torch.Tensor]) -> torch.Tensor:
+    """ACT's temporal ensemble: the bin distributions (H, 11, bins) of the last chunks, oldest first, → for each of
+    the H steps from now, the mean of the distributions that the chunks still covering it predicted for it.
+
+    The chunk predicted i steps ago holds this step at its row i; the newest chunk alone covers the last step.
+    ACT weighs chunks by exp(−m·i) with a small m; with H = 4 that is within a few percent of the plain mean."""
+    horizon = chunks[-1].shape[0]
+    rows = []
+    for j in range(horizon):
+        covering = [chunk[age + j] for age, chunk in enumerate(reversed(chunks)) if age + j < horizon]
+        rows.append(torch.stack(covering).mean(0))
+    return torch.stack(rows)
 
 
 def decode_logits(logits: torch.Tensor, space: ActionSpace, decoding: str = DEFAULT_DECODING) -> dict[str, torch.Tensor]:
     """Bin logits (..., 11, bins) → ``bins`` (..., 11), the argmax bins, and ``actions`` (..., 11), the action.
 
-    ``argmax`` is the paper's: each dimension's most likely bin centre. ``expectation`` (the default) takes the
-    mean of each motion dimension's bin distribution instead and keeps argmax for mode and closedness. Why: the
-    experts' speeds spread a moving step over dozens of bins, so while the policy is unsure of the speed its
-    single most likely bin is "no motion" (bin 128 holds 21–27% of the position targets) and argmax stands
-    still, whereas the mean moves the way the demonstrations moved (README, "Decoding").
+    ``argmax`` is the paper's: each dimension's most likely bin centre. ``expectation`` takes the mean of each
+    motion dimension's bin distribution instead and keeps argmax for mode and closedness. Why: the experts'
+    speeds spread a moving step over dozens of bins, so while the policy is unsure of the speed its single most
+    likely bin is "no motion" (bin 128 holds 21–27% of the position targets) and argmax stands still, whereas
+    the mean moves the way the demonstrations moved (README, "Decoding"). ``ensemble`` (the default) decodes as
+    ``expectation`` here; a control loop that keeps its recent chunks (``Vid2Robot.act``) passes the log of
+    their temporal ensemble (``ensemble_chunks``).
     """
     if decoding not in DECODINGS:
         raise ValueError(f"unknown decoding {decoding!r}; choose one of: {', '.join(DECODINGS)}")
+    if decoding == "ensemble":  # the mixture of chunks is formed by the caller, which keeps them (Vid2Robot.act)
+        decoding = "expectation"
     logits = logits.float()
     bins = logits.argmax(-1)
     actions = space.from_bins(bins)

@@ -49,7 +49,8 @@ def user_errors(fn):
     return wrapper
 
 
-DECODING_HELP = "Vid2Robot's bins → action: expectation (the default: mean of each motion dimension's bins) or argmax (the paper's)."
+DECODING_HELP = ("Vid2Robot's bins → action: ensemble (the default: expectation of the mean distribution that the last 4 chunks "
+                 "predicted for this step, ACT's temporal ensemble), expectation (mean of each motion dimension's bins of the newest chunk) or argmax (the paper's).")
 TERMINATE_AFTER_HELP = "A terminate counts once the policy says it at this many consecutive steps; before that the arm holds still for a step (1: the paper's loop)."
 
 
@@ -177,6 +178,7 @@ def train(
     no_vtcl: bool = typer.Option(False, "--no-vtcl", help="Switch off the video-text contrastive loss."),
     no_aux: bool = typer.Option(False, "--no-aux", help="Switch off all three auxiliary losses."),
     init_vit: Optional[Path] = typer.Option(None, "--init-vit", help="Pretrained ViT weights (timm names, safetensors)."),
+    init_from: Optional[Path] = typer.Option(None, "--init-from", help="Start a new run from a trained policy checkpoint: its model and recipe (options given here override the recipe), a fresh optimizer and schedule."),
     image_size: Optional[int] = typer.Option(None, "--image-size", help="Side of the frames in pixels (default: the preset's)."),
     patch_size: Optional[int] = typer.Option(None, "--patch-size", help="Pixels per ViT patch side (default: the preset's)."),
     state_frames: Optional[int] = typer.Option(None, "--state-frames", help="Robot frames the policy sees at each step, k (default: the preset's)."),
@@ -203,6 +205,8 @@ def train(
 
       v2r train --data data/paper9 --out runs/no-aux --no-aux --steps 5000
 
+      v2r train --data data/paper9-9600 --out runs/warm --init-from checkpoints/vid2robot-tiny --steps 7200 --lr 2e-4
+
       torchrun --nproc-per-node 8 -m v2r train --data data/all --preset paper --out runs/paper --device cuda
     """
     from v2r.train import AUX_LOSSES, TrainOptions
@@ -211,7 +215,7 @@ def train(
     disabled = AUX_LOSSES if no_aux else tuple(n for n, off in zip(AUX_LOSSES, (no_tcc, no_vvcl, no_vtcl)) if off)
     opts = TrainOptions(
         data=data, out=out, preset=preset, policy=policy, steps=steps, batch_size=batch_size, lr=lr, mixture=mixture,
-        disable_losses=disabled, seed=seed, init_vit=init_vit, image_size=image_size, patch_size=patch_size, state_frames=state_frames,
+        disable_losses=disabled, seed=seed, init_vit=init_vit, init_from=init_from, image_size=image_size, patch_size=patch_size, state_frames=state_frames,
         fusion_depth=fusion_depth, decoder_depth=decoder_depth, terminate_weight=terminate_weight, precision=precision, device=device, resume=resume,
         log_every=log_every, val_every=val_every, checkpoint_every=checkpoint_every, keep_checkpoints=keep_checkpoints,
         extra_train={k: v for k, v in (("warmup_steps", warmup_steps), ("final_hold_steps", hold_steps)) if v is not None},

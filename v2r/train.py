@@ -70,6 +70,7 @@ class TrainOptions:
     disable_losses: tuple[str, ...] = ()
     seed: int = 0
     init_vit: Path | None = None
+    init_from: Path | None = None  # a trained policy checkpoint to start from (its model and recipe; fresh optimizer)
     precision: str = "auto"  # auto | bf16 | fp32 (``resolve_precision``)
     device: str | None = None  # cpu | cuda; default cuda when available
     resume: bool = False
@@ -563,6 +564,7 @@ def train(
         raise UserError(f"{out} already holds a run (last checkpoint {latest.name}); pass --resume to continue it or choose another --out")
     start = 0
     init_vit = None  # where φ started, for the checkpoint's record
+    init_from = None  # the policy checkpoint this run started from, for the checkpoint's record
     pretrained_on: set[int] | None = None  # the episode seeds φ was pretrained on, where its file lists them
     if opts.resume and latest is not None:
         model, saved, saved_space, extra, trainer_state, opt_tensors = load_training_checkpoint(latest, device)
@@ -589,6 +591,10 @@ def train(
         optimizer = make_optimizer(model, config.train)
         load_optimizer_state(optimizer, opt_tensors, trainer_state["optimizer"])
         init_vit = extra.get("init_vit")
+        init_from = extra.get("init_from")
+        if opts.init_from is not None and _sha256(Path(opts.init_from) / "model.safetensors", "--init-from") != (init_from or {}).get("sha256"):
+            started = f"from {init_from['path']}" if init_from else "without --init-from"
+            raise UserError(f"{latest}: this run started {started}, not from {opts.init_from}; resume without --init-from")
         if opts.init_vit is not None and _sha256(opts.init_vit) != (init_vit or {}).get("sha256"):
             started = f"from {init_vit['path']}" if init_vit else "without --init-vit"
             raise UserError(f"{latest}: its image encoder started {started}, not from {opts.init_vit}; resume without --init-vit")
@@ -598,6 +604,10 @@ def train(
                           + (" (what --precision auto picks on this machine)" if opts.precision == "auto" else "")
                           + f": its numbers from here differ from an uninterrupted run's; --precision {saved_precision} keeps it")
         console.print(f"resuming [b]{escape(str(out))}[/] from {latest.name}")
+    elif opts.init_from is not None:
+        model, config, policy, init_from = _warm_start(opts, action_space, dataset, fingerprint, console)
+        model.to(device)
+        optimizer = make_optimizer(model, config.train)
     else:
         config = requested_config(opts)
         policy = opts.policy or "vid2robot"
@@ -643,6 +653,8 @@ def train(
                              "image_size": dataset.meta.get("image_size"), "control_hz": dataset.meta.get("control_hz")}}
     if init_vit is not None:
         policy_extra["init_vit"] = init_vit
+    if init_from is not None:
+        policy_extra["init_from"] = init_from
     trainer_base = {"seed": opts.seed, "precision": precision, "rng": "torch reseeded before each step from (seed, step, rank); data drawn from (seed, step)"}
 
     def checkpoint(step: int) -> Path | None:
@@ -747,11 +759,46 @@ def _warm_cache(cache: FrameCache, ids: list[str], dist_info: Dist, console) -> 
         dist.barrier()
 
 
-def _sha256(path: Path) -> str:
+def _warm_start(opts: TrainOptions, action_space: ActionSpace, dataset: Dataset, fingerprint: str, console) -> tuple[nn.Module, Config, str, dict]:
+    """``--init-from``: a new run that starts from a trained policy's weights → (model, config, policy name, the
+    record of where it started). The model and, unless the command line says otherwise, the recipe are the
+    checkpoint's; the optimizer and the learning-rate schedule start afresh, from step 0."""
+    from v2r.checkpoint import load_checkpoint
+
+    path = Path(opts.init_from)
+    if opts.init_vit is not None:
+        raise UserError("--init-from and --init-vit: the checkpoint's image encoder is trained already; give one of them")
+    model, saved, saved_space, meta = load_checkpoint(path)
+    policy = meta.get("policy", "vid2robot")
+    if opts.policy is not None and opts.policy != policy:
+        raise UserError(f"--init-from {path}: a {policy!r} policy, not {opts.policy!r}")
+    asked = opts.config.preset if opts.config is not None else opts.preset
+    if asked is not None and asked != saved.preset:
+        raise UserError(f"--init-from {path}: a checkpoint of the {saved.preset!r} preset, not {asked!r}")
+    config = requested_config(opts, base=saved)
+    differ = [d for d in _config_differences(saved, config) if d.startswith("model.")]
+    if differ:
+        raise UserError(f"--init-from {path}: its model differs from the one asked for ({', '.join(differ[:6])}); leave those options out")
+    if saved_space != action_space:
+        raise UserError(f"--init-from {path}: trained with other action ranges than {opts.data}")
+    trained_on = meta.get("data") or {}
+    for key in ("image_size", "control_hz"):
+        if key in trained_on and trained_on[key] != dataset.meta.get(key):
+            raise UserError(f"--init-from {path}: trained on data of {key} {trained_on[key]}, and {opts.data} has {dataset.meta.get(key)}")
+    if trained_on.get("fingerprint") != fingerprint:
+        # Splits are drawn per dataset, so a larger dataset's validation split holds episodes that the checkpoint trained on.
+        console.print(f"[yellow]warning[/]: {escape(str(path))} was trained on another dataset than {escape(str(opts.data))}: "
+                      "some of this run's validation episodes may be among its training episodes, so validation loss and accuracy are optimistic")
+    record = {"path": str(path.resolve()), "sha256": _sha256(path / "model.safetensors", "--init-from"), "step": meta.get("step"),
+              "data": trained_on, **{key: meta[key] for key in ("init_vit", "init_from") if key in meta}}
+    return model.train(), config, policy, record
+
+
+def _sha256(path: Path, option: str = "--init-vit") -> str:
     import hashlib
 
     if not Path(path).is_file():
-        raise UserError(f"--init-vit {path}: no such file")
+        raise UserError(f"{option} {path}: no such file")
     with open(path, "rb") as f:
         return hashlib.file_digest(f, "sha256").hexdigest()
 

@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from v2r.actions import DEFAULT_DECODING, ActionSpace, Mode, decode_logits, make_action
+from v2r.actions import DEFAULT_DECODING, ActionSpace, Mode, decode_logits, ensemble_chunks, make_action
 from v2r.config import Config
 from v2r.losses import action_accuracy, action_ce, expected_bin_error, siglip_loss, tcc_loss
 from v2r.model.layers import AttentionPool, CrossAttentionStack, Mlp, images_from_frames
@@ -46,6 +46,7 @@ class Episode:
 
     z_prompt: torch.Tensor  # (1, L, D)
     frame_tokens: deque  # of (N, D), at most k
+    chunks: deque  # of (H, 11, bins) bin distributions, the last H predicted (for the ensemble decoding)
 
 
 class Vid2Robot(nn.Module):
@@ -194,17 +195,23 @@ class Vid2Robot(nn.Module):
     @torch.no_grad()
     def start_episode(self, prompt_frames: torch.Tensor) -> "Episode":
         """Encode the prompt video (Np, H, W, 3) uint8 once for a new episode."""
-        return Episode(z_prompt=self.prompt_resampler(self.encode_images(prompt_frames[None])), frame_tokens=deque(maxlen=self.config.model.state_frames))
+        m = self.config.model
+        return Episode(z_prompt=self.prompt_resampler(self.encode_images(prompt_frames[None])),
+                       frame_tokens=deque(maxlen=m.state_frames), chunks=deque(maxlen=m.horizon))
 
     @torch.no_grad()
     def act(self, episode: "Episode", frame: torch.Tensor) -> dict[str, torch.Tensor]:
         """One control step from the newest camera frame (H, W, 3) uint8 → ``bins`` (Hz, 11) argmax bins and
-        ``actions`` (Hz, 11) decoded by ``self.decoding``. While fewer than k frames exist the first is repeated,
-        as in training."""
+        ``actions`` (Hz, 11) decoded by ``self.decoding`` (``ensemble``: from the episode's last Hz chunks). While
+        fewer than k frames exist the first is repeated, as in training."""
         episode.frame_tokens.append(self.encode_images(frame[None])[0])
         k = self.config.model.state_frames
         history = [episode.frame_tokens[0]] * (k - len(episode.frame_tokens)) + list(episode.frame_tokens)
-        return self._decode(self.action_logits(torch.stack(history)[None], episode.z_prompt)[0])
+        logits = self.action_logits(torch.stack(history)[None], episode.z_prompt)[0]
+        if self.decoding == "ensemble":
+            episode.chunks.append(logits.float().softmax(-1))
+            logits = ensemble_chunks(list(episode.chunks)).log()
+        return self._decode(logits)
 
     def reset(self) -> None:
         """Forget the prompt and the frame history: call at the start of every episode."""
