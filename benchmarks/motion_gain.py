@@ -52,13 +52,14 @@ def main() -> None:
     ap.add_argument("--max-steps", type=int, default=120)
     ap.add_argument("--out", type=Path, required=True, help="directory for one report per seed")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--decoding", default=None, help="Vid2Robot's decoding (v2r eval --decoding; default: ensemble).")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model, config, space, meta = load_checkpoint(args.checkpoint)
     if not hasattr(model, "start_episode"):
         raise SystemExit(f"{args.checkpoint}: not a Vid2Robot checkpoint")
     name = f"{args.checkpoint} ×{args.gain:g}"
-    evaluation._MODELS[name] = (ScaledMotion(prepare_for_inference(model)[0], args.gain), config, space, meta)
+    evaluation._MODELS[name] = (ScaledMotion(prepare_for_inference(model, decoding=args.decoding)[0], args.gain), config, space, meta)
     render_size = int(meta.get("data", {}).get("image_size", 128))
     control_hz = float(meta.get("data", {}).get("control_hz", 5.0))
     args.out.mkdir(parents=True, exist_ok=True)
@@ -69,7 +70,8 @@ def main() -> None:
         counts = [sum(r["progress"] > i for r in records) for i in range(3)] + [sum(r["success"] for r in records)]
         print(f"seed {seed}, gain {args.gain:g}: {len(records)} rollouts, reached / grasped / released / success "
               f"{' / '.join(map(str, counts))}", flush=True)
-        report = {"protocol": {"suite": "paper9", "seed": seed, "trials": args.trials, "gain": args.gain}, "records": records}
+        report = {"protocol": {"suite": "paper9", "seed": seed, "trials": args.trials, "gain": args.gain,
+                                "decoding": evaluation._MODELS[name][0].model.decoding}, "records": records}
         write_json_atomic(args.out / f"seed{seed}.json", report)
 
 

@@ -87,12 +87,13 @@ def main() -> None:
     ap.add_argument("--prompts", default="robot,human")
     ap.add_argument("--max-steps", type=int, default=120)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--decoding", default=None, help="Vid2Robot's decoding (v2r eval --decoding; default: ensemble).")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model, config, _, meta = load_checkpoint(args.checkpoint)
     if not getattr(model, "can_terminate", True):
         raise SystemExit(f"{args.checkpoint}: this policy has no terminate action, so there is nothing to replace")
-    model = prepare_for_inference(model)[0]
+    model = prepare_for_inference(model, decoding=args.decoding)[0]
     render_size = int(meta.get("data", {}).get("image_size", 128))
     control_hz = float(meta.get("data", {}).get("control_hz", 5.0))
     # per task: rollouts; own reached, grasped, success; held reached, grasped, success; oracle success

@@ -44,10 +44,11 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=1, help="Rollouts per task.")
     ap.add_argument("--max-steps", type=int, default=120)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--decoding", default=None, help="Vid2Robot's decoding (v2r eval --decoding; default: ensemble).")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model, config, space, meta = load_checkpoint(args.checkpoint)
-    model = prepare_for_inference(model, "fp32")[0]
+    model = prepare_for_inference(model, "fp32", decoding=args.decoding)[0]
     render_size = int(meta.get("data", {}).get("image_size", 128))
     zero_bins = space.to_bins(np.zeros(11, np.float32))[0]
     zero, terminate_bin = int(zero_bins[1]), int(zero_bins[0])  # the bins of no motion and of mode 0, terminate

@@ -81,6 +81,23 @@ def test_rotation_metadata_is_honoured(tmp_path):
     assert rows.sum() < 8 and cols.sum() > 24
 
 
+@pytest.mark.parametrize("tag", ["arib-std-b67", "smpte2084"])
+def test_hdr_video_decodes_as_its_sdr_original(tmp_path, tag):
+    """What a phone records in HDR (an iPhone: HLG; HDR10: PQ), made from an SDR video as BT.2408 maps SDR white
+    to HDR reference white. OpenCV 5.1's decoder converts it back to SDR; OpenCV 4.9 decoded such frames dim and
+    grey (mean error 19 and 27 levels, white at 213 and 161)."""
+    frames = frames_with_clock()
+    frames[frames.max(-1) == 0] = (90, 110, 140)  # a scene's colours
+    frames[:, 40:, 34:62] = (40, 160, 60)
+    sdr = encode(tmp_path / "sdr.mp4", frames, CODECS["h264.mp4"])
+    hdr = encode(tmp_path / "hdr.mp4", frames, [
+        "-vf", f"zscale=tin=bt709:pin=bt709:min=bt709:rin=tv:t={tag}:p=bt2020:m=bt2020nc:r=tv:npl=203,format=yuv420p10le",
+        "-c:v", "libx264", "-color_trc", tag, "-color_primaries", "bt2020", "-colorspace", "bt2020nc"])
+    reference, decoded = (read_clip(_record(tmp_path, v, "--image-size", "32", "--frames", "6")) for v in (sdr, hdr))
+    assert np.abs(decoded.frames.astype(float) - reference.frames).mean() < 12
+    assert decoded.frames.max() > 240
+
+
 def variable_rate_video(tmp_path, times, name, codec):
     """Frames shown at the given times (the last for 1 s), via ffmpeg's concat demuxer."""
     import cv2
