@@ -5,7 +5,7 @@ ratios to two policies that need no camera at all.
 
 On the validation split ``v2r train`` made (same fraction and seed), over the predicted 4-step chunks:
 
-- the mean |expected − demonstrated| motion per step (the error of the default, expectation decoding), position
+- the mean |expected − demonstrated| motion per step (the error of the expectation decoding), position
   in mm and rotation in mrad, against two references computed on the same episodes: *stand still* (predict no
   motion) and *repeat the previous action* (dead reckoning: the previous step's motion, which the state frames
   show, for every step of the chunk). A policy that reads its camera should beat both;

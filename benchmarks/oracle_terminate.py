@@ -112,7 +112,7 @@ def main() -> None:
             print(f"{trial.task} (seed {seed}, {trial.source} {trial.index}): milestones own {own}, held {held}, "
                   f"oracle {'success' if oracle else 'failure'}; {result.steps} steps", flush=True)
     seeds = ", ".join(map(str, args.seed))
-    print(f"\n{args.checkpoint}, seed {seeds}, prompts {args.prompts}, {args.trials} trials; reached / grasped / success")
+    print(f"\n{args.checkpoint}, seed {seeds}, prompts {args.prompts}, {args.trials} trials, {model.decoding} decoding; reached / grasped / success")
     print(f"{'task':54s} {'rollouts':>8s} {'own':>12s} {'held':>12s} {'oracle':>6s}")
     total = sum(counts.values())
     for task, c in sorted(counts.items()) + [("all", total)]:

@@ -92,7 +92,7 @@ def main() -> None:
             rows["still" if still else "moving"].append((near_zero[:2].mean(), z_split))
         print(f"{trial.task}: {sum(s is True for s in stills)} of {len(stills)} steps still", flush=True)
     total = sum(len(v) for v in rows.values())
-    print(f"\n{args.checkpoint}, seed {args.seed}, {total} arm steps")
+    print(f"\n{args.checkpoint}, seed {args.seed}, {model.decoding} decoding, {total} arm steps")
     for kind, v in rows.items():
         if v:
             a = np.array(v, dtype=np.float64)

@@ -128,6 +128,7 @@ def test_overfits_one_batch():
 
 def test_cached_control_step_matches_uncached():
     model = make_model().eval()
+    model.decoding = "expectation"  # the newest chunk alone, as predict decodes; the ensemble mixes in older ones
     m = MICRO.model
     g = torch.Generator().manual_seed(1)
     prompt = torch.randint(0, 256, (m.prompt_frames, m.image_size, m.image_size, 3), generator=g, dtype=torch.uint8)

@@ -326,7 +326,7 @@ def test_init_from_starts_a_new_run_from_a_trained_policy(data, tmp_path):
     assert _lines(tmp_path / "warm")[0]["lr"] == pytest.approx(1e-9 / SMALL.train.warmup_steps)
     record = json.loads((result.checkpoint / "config.json").read_text())["init_from"]
     assert record["sha256"] == digest and record["step"] == 2 and record["path"] == str(source.resolve())
-    assert "another dataset" not in console.export_text()  # the same dataset splits alike
+    assert "warning" not in console.export_text()  # the same dataset, seed and share split alike
     # a resume keeps the record, and refuses another starting point
     resumed = train(_opts(data, tmp_path / "warm", steps=2, lr=1e-9, resume=True, init_from=source))
     assert json.loads((resumed.checkpoint / "config.json").read_text())["init_from"]["sha256"] == digest
@@ -341,11 +341,14 @@ def test_init_from_starts_a_new_run_from_a_trained_policy(data, tmp_path):
         train(_opts(data, tmp_path / "w4", steps=1, init_from=source, init_vit=tmp_path / "vit.safetensors"))
     with pytest.raises(UserError, match="no such checkpoint"):
         train(_opts(data, tmp_path / "w5", steps=1, init_from=tmp_path / "missing"))
-    # on another dataset its validation split may hold the checkpoint's training episodes, which is said
+    # on another dataset or seed its validation split may hold the checkpoint's training episodes, which is said
     other = make_dataset(tmp_path / "other", tasks=("open drawer", "pick can", "knock bottle"), robots_per_task=5)
     console = Console(record=True, width=300)
     train(TrainOptions(data=other, out=tmp_path / "w6", config=SMALL, cache_dir=other / "cache", steps=1, init_from=source), console)
-    assert "trained on another dataset" in console.export_text()
+    assert "trained on another dataset than" in console.export_text()
+    console = Console(record=True, width=300)
+    train(_opts(data, tmp_path / "w7", steps=1, init_from=source, seed=1), console)
+    assert "trained with another split of" in console.export_text()
 
 
 def test_validation_episodes_the_encoder_was_pretrained_on_are_counted(data, tmp_path):

@@ -133,7 +133,8 @@ def ensemble_chunks(chunks: list[torch.Tensor]) -> torch.Tensor:
     the H steps from now, the mean of the distributions that the chunks still covering it predicted for it.
 
     The chunk predicted i steps ago holds this step at its row i; the newest chunk alone covers the last step.
-    ACT weighs chunks by exp(−m·i) with a small m; with H = 4 that is within a few percent of the plain mean."""
+    ACT weighs the chunks by exp(−m·i), i counted from the oldest, with m = 0.01: over 4 chunks within 3% of the
+    plain mean used here."""
     horizon = chunks[-1].shape[0]
     rows = []
     for j in range(horizon):

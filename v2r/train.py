@@ -649,8 +649,10 @@ def train(
         )
     log = MetricsLog(out, start if start > 0 else None) if dist_info.is_main else None
     # image size and control rate of the data: rollout and eval render and step the simulator as it was collected
+    # the split's seed and share too: with them, a run started from this checkpoint can tell whether it splits alike
     policy_extra = {"data": {"fingerprint": fingerprint, "path": str(Path(opts.data).resolve()),
-                             "image_size": dataset.meta.get("image_size"), "control_hz": dataset.meta.get("control_hz")}}
+                             "image_size": dataset.meta.get("image_size"), "control_hz": dataset.meta.get("control_hz"),
+                             "split": {"seed": opts.seed, "val_fraction": t.val_fraction}}}
     if init_vit is not None:
         policy_extra["init_vit"] = init_vit
     if init_from is not None:
@@ -785,9 +787,13 @@ def _warm_start(opts: TrainOptions, action_space: ActionSpace, dataset: Dataset,
     for key in ("image_size", "control_hz"):
         if key in trained_on and trained_on[key] != dataset.meta.get(key):
             raise UserError(f"--init-from {path}: trained on data of {key} {trained_on[key]}, and {opts.data} has {dataset.meta.get(key)}")
-    if trained_on.get("fingerprint") != fingerprint:
-        # Splits are drawn per dataset, so a larger dataset's validation split holds episodes that the checkpoint trained on.
-        console.print(f"[yellow]warning[/]: {escape(str(path))} was trained on another dataset than {escape(str(opts.data))}: "
+    split = {"seed": opts.seed, "val_fraction": config.train.val_fraction}
+    if trained_on.get("fingerprint") != fingerprint or trained_on.get("split") != split:
+        # A split is drawn from the dataset, the seed and the share: if any differs (or is not recorded, as in
+        # checkpoints older than this record), the new validation split may hold the checkpoint's training episodes.
+        why = "on another dataset than" if trained_on.get("fingerprint") != fingerprint else \
+              ("with another split of" if "split" in trained_on else "on an unrecorded split of")
+        console.print(f"[yellow]warning[/]: {escape(str(path))} was trained {why} {escape(str(opts.data))}: "
                       "some of this run's validation episodes may be among its training episodes, so validation loss and accuracy are optimistic")
     record = {"path": str(path.resolve()), "sha256": _sha256(path / "model.safetensors", "--init-from"), "step": meta.get("step"),
               "data": trained_on, **{key: meta[key] for key in ("init_vit", "init_from") if key in meta}}

@@ -42,7 +42,7 @@ def expected_bin_error(logits: torch.Tensor, targets: torch.Tensor, mask: torch.
     """Per-dimension mean |E[bin] − target bin| under the predicted distribution, in bins → (A,).
 
     Exact-bin accuracy cannot tell a near miss from a wild one on 0.4 mm bins; this can, and it is the error of
-    the expectation decoding (and of the ensemble's first step)."""
+    the expectation decoding (which the ensemble applies to a mixture of chunks)."""
     k = torch.arange(logits.shape[-1], device=logits.device, dtype=torch.float32)
     err = (logits.float().softmax(-1) @ k - targets.float()).abs()  # (..., H, A)
     weights = _weights(err, mask)

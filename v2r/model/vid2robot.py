@@ -227,7 +227,8 @@ class Vid2Robot(nn.Module):
 
     @torch.no_grad()
     def predict(self, prompt_frames: torch.Tensor, state_frames: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Uncached step: prompt (Np, H, W, 3) and the k state frames (k, H, W, 3) → as ``act``."""
+        """Uncached step: prompt (Np, H, W, 3) and the k state frames (k, H, W, 3) → as ``act``, from this one
+        chunk (it keeps no episode, so ``ensemble`` decodes as ``expectation`` here)."""
         z_prompt = self.prompt_resampler(self.encode_images(prompt_frames[None]))
         logits = self.action_logits(self.encode_images(state_frames[None]), z_prompt)
         return self._decode(logits[0])
