@@ -134,6 +134,17 @@ def test_a_variable_rate_webm_is_not_taken_for_a_truncated_one(tmp_path):
     assert clip.times[-1] >= times[-1] - 0.05 and clip.meta["decoded_frames"] >= 45  # all of it, to the end
 
 
+def test_a_piped_webm_without_a_declared_size_records(tmp_path):
+    # a muxer writing to a pipe cannot seek back to fill in the Segment's size, so it declares it unknown
+    piped = tmp_path / "piped.webm"
+    frames = frames_with_clock(t=30)
+    cmd = [_ffmpeg(), "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{W}x{H}", "-r", str(FPS), "-i", "-", *CODECS["vp8.webm"], "-f", "webm", "-"]
+    piped.write_bytes(subprocess.run(cmd, input=frames.tobytes(), capture_output=True, check=True).stdout)
+    assert b"\x18\x53\x80\x67\x01\xff\xff\xff\xff\xff\xff\xff" in piped.read_bytes()[:100]  # Segment, size unknown
+    clip = read_clip(_record(tmp_path, piped, "--frames", "4", "--image-size", "32"))
+    assert clip.meta["decoded_frames"] == 30
+
+
 def test_only_the_sampled_frames_are_kept(tmp_path, monkeypatch):
     import cv2
 
@@ -191,6 +202,8 @@ def broken_inputs(tmp_path):
     faststart = encode(tmp_path / "fs.mp4", frames_with_clock(t=60), ["-c:v", "libx264", "-pix_fmt", "yuv420p", "-movflags", "+faststart"])
     fs = faststart.read_bytes()
     (tmp_path / "truncated_fs.mp4").write_bytes(fs[: len(fs) * 2 // 3])  # header intact, frames cut
+    webm = encode(tmp_path / "w.webm", frames_with_clock(t=60), CODECS["vp8.webm"]).read_bytes()
+    (tmp_path / "truncated.webm").write_bytes(webm[: len(webm) * 2 // 3])  # OpenCV decodes the first half, silently
     encode(tmp_path / "one.mp4", frames_with_clock(t=1), ["-c:v", "libx264", "-pix_fmt", "yuv420p"])
     return {
         "missing.mp4": "no such file",
@@ -198,6 +211,7 @@ def broken_inputs(tmp_path):
         "text.mp4": "not a readable video",
         "truncated.mp4": "not a readable video",
         "truncated_fs.mp4": "truncated or corrupt",
+        "truncated.webm": f"truncated: the file has {len(webm) * 2 // 3} of the {len(webm)} bytes",
         "one.mp4": "only 1 decodable frame",
     }
 

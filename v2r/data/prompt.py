@@ -74,6 +74,34 @@ def _open_video(path: Path):
     return cap
 
 
+def _ebml_number(buf: bytes, pos: int) -> tuple[int, int, int]:
+    """An EBML variable-length number at ``pos`` → (value without its length marker, its byte length, next pos)."""
+    if pos >= len(buf) or buf[pos] == 0:
+        raise ValueError("not an EBML number")
+    length = 9 - buf[pos].bit_length()
+    if pos + length > len(buf):
+        raise ValueError("cut off")
+    return int.from_bytes(buf[pos : pos + length], "big") & ((1 << (7 * length)) - 1), length, pos + length
+
+
+def _matroska_declared_size(path: Path) -> tuple[bool, int | None]:
+    """(whether the file is Matroska/WebM, the bytes its Segment says the file holds). The size is None where the
+    muxer could not seek back to write it (a live or piped recording), or the header is unreadable."""
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    if head[:4] != b"\x1a\x45\xdf\xa3":  # the EBML magic
+        return False, None
+    try:
+        header_size, _, pos = _ebml_number(head, 4)
+        pos += header_size
+        if head[pos : pos + 4] != b"\x18\x53\x80\x67":  # the Segment element
+            return True, None
+        size, length, pos = _ebml_number(head, pos + 4)
+    except ValueError:
+        return True, None
+    return True, (None if size == (1 << (7 * length)) - 1 else pos + size)  # all ones: size unknown
+
+
 def decode_frames(path: str | os.PathLike, size: int, start: float | None = None, end: float | None = None,
                   n: int | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Decode a video's frames in [start, end] seconds, each resized with ``square_resize`` → (frames (T, size,
@@ -85,6 +113,7 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
     cv2 = import_cv2()
 
     path = _checked_video_path(path, start, end)
+    matroska, declared_size = _matroska_declared_size(path)
     cap = _open_video(path)
     try:
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
@@ -111,9 +140,12 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
         raise VideoError(f"{path}: no decodable frames (not a video, or the file is corrupt)")
     if decoded == 1 and not past_end:
         raise VideoError(f"{path}: only 1 decodable frame (a still image, or audio with cover art?); a prompt needs at least 2")
-    # Truncation shows as fewer frames than the container lists. WebM and MKV list none: OpenCV's estimate (the
-    # file's duration, audio included, × the nominal rate) overstates a variable-rate webcam recording's.
-    if not past_end and path.suffix.lower() not in (".webm", ".mkv") and expected > 0 and decoded < 0.9 * expected:
+    # Truncation shows as fewer frames than the container lists. Matroska (WebM, MKV) lists none, and OpenCV's
+    # estimate (the file's duration, audio included, × the nominal rate) overstates a variable-rate webcam
+    # recording's; there, a file shorter than the size its Segment declares is cut off.
+    if not past_end and matroska and declared_size is not None and path.stat().st_size < declared_size:
+        raise VideoError(f"{path}: truncated: the file has {path.stat().st_size} of the {declared_size} bytes its header declares")
+    if not past_end and not matroska and expected > 0 and decoded < 0.9 * expected:
         raise VideoError(f"{path}: truncated or corrupt: decoded {decoded} of {expected} frames")
     if start is not None and start > last_time:
         raise VideoError(f"{path}: --start {start:g} s is past the video's end ({last_time:.2f} s)")
