@@ -130,8 +130,10 @@ def test_a_variable_rate_webm_is_not_taken_for_a_truncated_one(tmp_path):
     # and OpenCV's estimate (duration × nominal rate) is nearly twice the frames there are
     times = np.concatenate([np.arange(30) / 30, 1 + np.arange(20) / 10])
     webm = variable_rate_video(tmp_path, times, "webcam.webm", CODECS["vp8.webm"])
-    clip = read_clip(_record(tmp_path, webm, "--frames", "4", "--image-size", "32"))
-    assert clip.times[-1] >= times[-1] - 0.05 and clip.meta["decoded_frames"] >= 45  # all of it, to the end
+    for name in ("webcam.webm", "webcam.mp4"):  # a Matroska file is known by its content, not its name
+        (tmp_path / name).write_bytes(webm.read_bytes())
+        clip = read_clip(_record(tmp_path, tmp_path / name, "--frames", "4", "--image-size", "32"))
+        assert clip.times[-1] >= times[-1] - 0.05 and clip.meta["decoded_frames"] >= 45  # all of it, to the end
 
 
 def test_a_piped_webm_without_a_declared_size_records(tmp_path):
@@ -203,7 +205,7 @@ def broken_inputs(tmp_path):
     fs = faststart.read_bytes()
     (tmp_path / "truncated_fs.mp4").write_bytes(fs[: len(fs) * 2 // 3])  # header intact, frames cut
     webm = encode(tmp_path / "w.webm", frames_with_clock(t=60), CODECS["vp8.webm"]).read_bytes()
-    (tmp_path / "truncated.webm").write_bytes(webm[: len(webm) * 2 // 3])  # OpenCV decodes the first half, silently
+    (tmp_path / "truncated.webm").write_bytes(webm[: len(webm) * 2 // 3])  # OpenCV decodes what is there, silently
     encode(tmp_path / "one.mp4", frames_with_clock(t=1), ["-c:v", "libx264", "-pix_fmt", "yuv420p"])
     return {
         "missing.mp4": "no such file",

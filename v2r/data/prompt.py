@@ -84,9 +84,10 @@ def _ebml_number(buf: bytes, pos: int) -> tuple[int, int, int]:
     return int.from_bytes(buf[pos : pos + length], "big") & ((1 << (7 * length)) - 1), length, pos + length
 
 
-def _matroska_declared_size(path: Path) -> tuple[bool, int | None]:
-    """(whether the file is Matroska/WebM, the bytes its Segment says the file holds). The size is None where the
-    muxer could not seek back to write it (a live or piped recording), or the header is unreadable."""
+def _matroska_segment_end(path: Path) -> tuple[bool, int | None]:
+    """(whether the file is Matroska/WebM, the offset its Segment ends at: the least size the whole file can have).
+    The offset is None where the muxer could not seek back to write the size (a live or piped recording), or the
+    header is not one this reads."""
     with open(path, "rb") as f:
         head = f.read(4096)
     if head[:4] != b"\x1a\x45\xdf\xa3":  # the EBML magic
@@ -113,7 +114,7 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
     cv2 = import_cv2()
 
     path = _checked_video_path(path, start, end)
-    matroska, declared_size = _matroska_declared_size(path)
+    matroska, segment_end = _matroska_segment_end(path)
     cap = _open_video(path)
     try:
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
@@ -136,15 +137,17 @@ def decode_frames(path: str | os.PathLike, size: int, start: float | None = None
                 stamps.append(stamp)
     finally:
         cap.release()
+    # A Matroska (WebM, MKV) file that ends before its Segment does was cut off; OpenCV decodes what is there
+    file_size = path.stat().st_size
+    if not past_end and matroska and segment_end is not None and file_size < segment_end:
+        raise VideoError(f"{path}: truncated: the file has {file_size} of the {segment_end} bytes its header declares")
     if decoded == 0:
         raise VideoError(f"{path}: no decodable frames (not a video, or the file is corrupt)")
     if decoded == 1 and not past_end:
         raise VideoError(f"{path}: only 1 decodable frame (a still image, or audio with cover art?); a prompt needs at least 2")
-    # Truncation shows as fewer frames than the container lists. Matroska (WebM, MKV) lists none, and OpenCV's
+    # Elsewhere truncation shows as fewer frames than the container lists. Matroska lists none, and OpenCV's
     # estimate (the file's duration, audio included, × the nominal rate) overstates a variable-rate webcam
-    # recording's; there, a file shorter than the size its Segment declares is cut off.
-    if not past_end and matroska and declared_size is not None and path.stat().st_size < declared_size:
-        raise VideoError(f"{path}: truncated: the file has {path.stat().st_size} of the {declared_size} bytes its header declares")
+    # recording's.
     if not past_end and not matroska and expected > 0 and decoded < 0.9 * expected:
         raise VideoError(f"{path}: truncated or corrupt: decoded {decoded} of {expected} frames")
     if start is not None and start > last_time:
