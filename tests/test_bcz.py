@@ -142,7 +142,9 @@ def test_v2r_train_takes_policy_bcz(tmp_path):
 
     data = make_dataset(tmp_path / "data", tasks=("open middle drawer", "pick coke can"), robots_per_task=3, hindsight_per_task=1, colocated_per_task=1)
     config = CONFIG.replace(train=dict(batch_size=4, timesteps_per_pair=2, warmup_steps=1, log_every=1, val_every=1000, checkpoint_every=1000))
-    result = train(TrainOptions(data=data, out=tmp_path / "run", config=config, policy="bcz", steps=2, seed=0), Console(quiet=True))
+    console = Console(record=True, width=200)
+    result = train(TrainOptions(data=data, out=tmp_path / "run", config=config, policy="bcz", steps=2, seed=0), console)
+    assert "losses action, language\n" in console.export_text()  # not Vid2Robot's ce, tcc, vvcl, vtcl
     model, _, _, meta = load_checkpoint(tmp_path / "run" / "checkpoints" / "last")
     assert result.status == "finished" and isinstance(model, BCZ) and meta["policy"] == "bcz"
     # --resume alone goes on training the run's own policy; naming another one is refused

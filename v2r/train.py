@@ -676,7 +676,7 @@ def train(
         console.print(
             f"training [b]{policy}[/] ({config.preset}, {sum(p.numel() for p in model.parameters()) / 1e6:.2f}M parameters) "
             f"on {device} ×{dist_info.world_size}, {precision}; {n_train} training / {n_val} validation episodes, "
-            f"pairs {train_loader.sampler.num_pairs}; losses {', '.join(config.losses.enabled)}"
+            f"pairs {train_loader.sampler.num_pairs}; losses {', '.join(model.loss_names)}"
         )
         stored = dataset.meta.get("image_size")
         if stored and config.model.image_size > stored:

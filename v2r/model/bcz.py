@@ -207,5 +207,10 @@ class BCZ(nn.Module):
         bins, _ = self.action_space.to_bins(actions)
         return {"bins": bins, "actions": self.action_space.from_bins(bins)}
 
+    @property
+    def loss_names(self) -> tuple[str, ...]:
+        """The loss terms ``forward`` trains with; ``vtcl``'s switch is the language loss's."""
+        return ("action", "language") if self.config.losses.vtcl else ("action",)
+
     def aux_parameters(self) -> list[nn.Parameter]:
         return []  # the language loss trains the video encoder itself; its table is frozen

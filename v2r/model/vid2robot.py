@@ -236,6 +236,11 @@ class Vid2Robot(nn.Module):
     def _decode(self, logits: torch.Tensor) -> dict[str, torch.Tensor]:
         return decode_logits(logits, self.action_space, self.decoding)
 
+    @property
+    def loss_names(self) -> tuple[str, ...]:
+        """The loss terms ``forward`` trains with."""
+        return self.config.losses.enabled
+
     def aux_parameters(self) -> list[nn.Parameter]:
         params = [p for name in AUX_MODULES for p in getattr(self, name).parameters()]
         return params + [getattr(self, name) for name in AUX_PARAMETERS]
