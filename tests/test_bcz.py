@@ -154,6 +154,12 @@ def test_v2r_train_takes_policy_bcz(tmp_path):
     assert resumed.step == 3 and json.loads((resumed.checkpoint / "config.json").read_text())["policy"] == "bcz"
     with pytest.raises(UserError, match="'bcz' policy, not 'vid2robot'"):
         train(TrainOptions(data=data, out=tmp_path / "run", config=config, policy="vid2robot", steps=4, resume=True, seed=0), Console(quiet=True))
+    # Vid2Robot's loss switches that mean nothing to BC-Z are refused, and nothing is written
+    for moot, asked in (("--no-tcc", {"disable_losses": ("tcc",)}), ("--no-vvcl", {"disable_losses": ("vvcl", "vtcl")}),
+                        ("--terminate-weight", {"terminate_weight": 2.0})):
+        with pytest.raises(UserError, match=f"^{moot}: BC-Z has no such loss"):
+            train(TrainOptions(data=data, out=tmp_path / "moot", config=config, policy="bcz", steps=2, seed=0, **asked), Console(quiet=True))
+    assert not (tmp_path / "moot").exists()
 
 
 def test_bcz_trains_with_its_published_schedule_unless_told_otherwise():

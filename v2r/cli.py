@@ -176,7 +176,7 @@ def train(
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint, with its options."),
     no_tcc: bool = typer.Option(False, "--no-tcc", help="Switch off the temporal cycle-consistency loss."),
     no_vvcl: bool = typer.Option(False, "--no-vvcl", help="Switch off the video-video contrastive loss."),
-    no_vtcl: bool = typer.Option(False, "--no-vtcl", help="Switch off the video-text contrastive loss."),
+    no_vtcl: bool = typer.Option(False, "--no-vtcl", help="Switch off the video-text contrastive loss (BC-Z: its language loss, its only auxiliary one)."),
     no_aux: bool = typer.Option(False, "--no-aux", help="Switch off all three auxiliary losses."),
     init_vit: Optional[Path] = typer.Option(None, "--init-vit", help="Pretrained ViT weights (timm names, safetensors)."),
     init_from: Optional[Path] = typer.Option(None, "--init-from", help="Start a new run from a trained policy checkpoint: its model and recipe (options given here override the recipe), a fresh optimizer and schedule."),

@@ -198,6 +198,17 @@ def init_distributed(device_type: str) -> Dist:
     return Dist(rank=dist.get_rank(), world_size=dist.get_world_size(), local_rank=int(os.environ.get("LOCAL_RANK", "0")))
 
 
+def _refuse_what_bcz_lacks(opts: TrainOptions) -> None:
+    """BC-Z trains an action loss and a language loss only (``--no-vtcl`` switches the latter, ``--no-aux`` both
+    auxiliary switches at once); an option that would change nothing there is refused rather than ignored."""
+    moot = [f"--no-{name}" for name in ("tcc", "vvcl") if name in opts.disable_losses and set(opts.disable_losses) != set(AUX_LOSSES)]
+    if opts.terminate_weight is not None:
+        moot.append("--terminate-weight")
+    if moot:
+        raise UserError(f"{', '.join(moot)}: BC-Z has no such loss or action (it trains an action loss and a language loss, "
+                        "which --no-vtcl switches off)")
+
+
 def resolve_device(name: str | None, local_rank: int) -> torch.device:
     if name is None:
         name = "cuda" if torch.cuda.is_available() else "cpu"
@@ -623,6 +634,8 @@ def train(
             pretrained_on = _pretrained_episode_seeds(opts.init_vit)
         model.to(device)
         optimizer = make_optimizer(model, config.train)
+    if policy == "bcz":
+        _refuse_what_bcz_lacks(opts)
     t = config.train
     if start >= t.steps:
         console.print(f"{out}: already trained for {start} of {t.steps} steps", markup=False)
