@@ -14,6 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 import v2r.collect
+import v2r.sim.experts
 from v2r.cli import app
 from v2r.collect import collect, plan_jobs
 from v2r.data.episodes import load_dataset
@@ -80,6 +81,13 @@ def test_collect_resume_and_interrupt(tmp_path):
         collect(out, **{**ARGS, "retry": 0.3})
     with pytest.raises(UserError, match=r"--retry must be in \[0, 1\]"):
         collect(tmp_path / "other", **{**ARGS, "retry": 1.5})
+    # episodes of another version of the demonstrators (an index from before versions were recorded: version 1)
+    # are never extended with this version's
+    assert index["experts_version"] == v2r.sim.experts.VERSION >= 2
+    for older in ({k: v for k, v in index.items() if k != "experts_version"}, {**index, "experts_version": 1}):
+        (out / "index.json").write_text(json.dumps(older))
+        with pytest.raises(UserError, match="holds episodes of version 1 of the scripted demonstrators"):
+            collect(out, **ARGS)
 
 
 def test_cli_reports_bad_suite_in_one_line(tmp_path):

@@ -188,7 +188,10 @@ def _check_same_run(root: Path, args: dict) -> None:
         old = json.loads(index.read_text())
     except json.JSONDecodeError:
         return  # rebuilt from the episodes on disk below
-    old = {"perturb": 0.0, "stop_when_done": False, "retry": 0.0, **old}  # datasets collected before these options existed
+    old = {"perturb": 0.0, "stop_when_done": False, "retry": 0.0, "experts_version": 1, **old}  # datasets collected before these existed
+    if old["experts_version"] != args["experts_version"]:
+        raise UserError(f"{root}: holds episodes of version {old['experts_version']} of the scripted demonstrators, and this "
+                        f"v2r's are version {args['experts_version']}; a dataset mixing them would not be one dataset: use another --out")
     for k in args:
         if k in old and old[k] != args[k]:
             raise UserError(f"{root}: holds a dataset collected with {k}={old[k]!r}, not {args[k]!r}; "
@@ -210,12 +213,14 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
         raise UserError(f"--perturb must be in [0, 1), got {perturb}")
     if not 0.0 <= retry <= 1.0:
         raise UserError(f"--retry must be in [0, 1], got {retry}")
+    from v2r.sim.experts import VERSION as experts_version
+
     jobs = plan_jobs(suite, episodes, embodiment, seed)
     if root.exists() and not root.is_dir():
         raise UserError(f"{root}: exists and is not a directory")
     root.mkdir(parents=True, exist_ok=True)
     args = {"suite": suite, "seed": seed, "embodiment": embodiment, "image_size": image_size, "perturb": perturb,
-            "stop_when_done": stop_when_done, "retry": retry}
+            "stop_when_done": stop_when_done, "retry": retry, "experts_version": experts_version}
     _check_same_run(root, args)
     write_index(root, _meta(args, episodes, root))
 

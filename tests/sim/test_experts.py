@@ -130,3 +130,40 @@ def test_perturbation_leaves_terminate_and_approaches_alone():
     assert len(nudges) >= 20 and max(np.linalg.norm(n) for n in nudges) <= Perturbation.NUDGE_RADIUS + 1e-9
     with pytest.raises(ValueError, match="rate"):
         Perturbation(1.0, np.random.default_rng(0))
+
+
+def _angle(q1, q2) -> float:
+    return float(2 * np.arccos(min(1.0, abs(float(np.dot(q1, q2))))))
+
+
+@pytest.mark.parametrize("task", ["knock water bottle over", "close middle drawer"])
+def test_a_scene_has_one_way_of_doing_its_task(task):
+    """Demonstrations of one scene may differ by jitter, not by a hidden coin flip between opposite motions, whose
+    mean (what a policy that learns the demonstrations' mean would do) does neither: no turn, or a push on the bar."""
+    from v2r.sim.env import Env
+    from v2r.sim.experts import plan
+
+    spec = get_task(task)
+    with Env(task, 3, image_size=32) as env:
+        plans = [plan(spec, env, np.random.default_rng(k)) for k in range(8)]
+        if spec.verb == "knock over":
+            turned = [wps[-3].quat for wps in plans]  # where it lets go of the object, laid down
+            assert max(_angle(turned[0], q) for q in turned) < 0.6
+        else:
+            w = env.world
+            handle_y = w.cabinet.handle_pos(w.client, spec.drawer)[1]
+            pushes = [wps[2].pos[1] - handle_y for wps in plans]  # the push, beside the handle bar
+            assert max(pushes) < -0.04
+
+
+def test_a_box_grasp_turns_the_wrist_less_as_the_box_turns_less():
+    """The gripper yaw follows the box's yaw over its whole spread (±0.9 rad about radial) without jumping half a
+    turn between the two equivalent grasps, which would make the demonstrations' mean turn 90° off."""
+    from v2r.sim.experts import _grasp_yaw, _wrap, natural_yaw
+
+    pos = np.array([0.45, -0.1, 0.02])
+    radial = float(np.arctan2(pos[1], pos[0]))
+    yaws = [_grasp_yaw("green rice chip bag", pos, np.array([0, 0, np.sin((radial + u) / 2), np.cos((radial + u) / 2)]), None)
+            for u in np.linspace(-0.9, 0.9, 37)]
+    assert max(abs(_wrap(b - a)) for a, b in zip(yaws, yaws[1:])) < 0.1
+    assert all(abs(_wrap(y - natural_yaw(pos) + np.pi / 2)) < 1.0 for y in yaws)  # q7 well inside its range

@@ -9,7 +9,10 @@ episode's initial simulator state) but move differently:
   waiting for a gripper), which is why its episodes are shorter and its per-step deltas may exceed the
   robot's action ranges (they are recorded as they are).
 
-Everything is drawn from the episode seed, so an episode is reproducible bit for bit.
+Everything is drawn from the episode seed, so an episode is reproducible bit for bit. What varies between
+episodes of one scene is jitter, never a coin flip between opposite ways of doing the task (tip the bottle left
+or right, push beside the handle on this side or that): such a flip is not in the scene, and the mean of the two,
+which a policy learning the demonstrations' mean would take, does neither.
 """
 
 from __future__ import annotations
@@ -17,6 +20,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+# The demonstrations' version: raised whenever a change alters the episodes a seed gives, so that `v2r collect`
+# refuses to extend a dataset with episodes of another version. 2: no hidden coin flips (module docstring).
+VERSION = 2
 
 from v2r.actions import Mode, make_action
 from v2r.sim import cabinet as cab
@@ -68,12 +75,19 @@ def natural_yaw(pos) -> float:
     return float(np.arctan2(pos[1], pos[0]) - np.pi / 2)
 
 
+def _grasped_across(name: str) -> bool:
+    """Whether the fingers close across the object's short side (body y) rather than at any yaw."""
+    return OBJECTS[name].parts[0].shape == "box" or name in ("pink soft toy", "wrist watch")
+
+
 def _grasp_yaw(name: str, pos, quat, rng, spread: float = 0.6) -> float:
     radial = natural_yaw(pos)
-    part = OBJECTS[name].parts[0]
-    r = matrix_from_quat(quat)
-    if part.shape == "box" or name in ("pink soft toy", "wrist watch"):
-        return _yaw_for_fingers(r[:, 1], radial)  # close across the short side (body y)
+    if _grasped_across(name):
+        # Of the two equivalent yaws, the one nearer natural − π/2. Objects lie within ±0.9 rad of radial
+        # (tasks._grasp_friendly_yaw), so the choice never flips inside that spread; resolved against natural
+        # yaw itself it flipped at its centre, between wrist turns ~180° apart, and a policy that learns the
+        # demonstrations' mean then turns half way, 90° off. Here q7 stays within about −0.1…1.7 rad.
+        return _yaw_for_fingers(matrix_from_quat(quat)[:, 1], radial - np.pi / 2)
     return _wrap(radial + rng.uniform(-spread, spread))
 
 
@@ -102,7 +116,9 @@ def plan(spec: TaskSpec, env: Env, rng: np.random.Generator) -> list[Waypoint]:
         # wrist can then swing the gripper sideways (measured: swinging it to point outward is out of reach).
         if spec.verb == "knock over":
             f = rotate(quat_from_rotvec((0, 0, rng.uniform(-0.2, 0.2))), [np.cos(radial_yaw), np.sin(radial_yaw), 0])
-            angle = np.pi / 2 * (1 if rng.random() < 0.5 else -1)
+            # always over the same way: which way a coin sent it is not in the scene, and the mean of two
+            # opposite turns, which a policy learning the demonstrations' mean would take, is no turn at all
+            angle = np.pi / 2
         else:
             body_z = matrix_from_quat(quat)[:, 2]
             f = np.cross(body_z, [0.0, 0.0, 1.0])
@@ -204,7 +220,10 @@ def plan(spec: TaskSpec, env: Env, rng: np.random.Generator) -> list[Waypoint]:
         xy = centre[:2] + [rng.uniform(-0.015, 0.015), rng.uniform(-0.05, 0.05)]
         # turn on the way so the hand lies along the cabinet's face (fingers closing along world y)
         psi = _yaw_for_fingers(np.array([0.0, 1.0, 0.0]), natural_yaw(centre))
-        if abs(_wrap(psi - yaw)) > 2.6:  # a half turn is ambiguous (and slow): take the other, equivalent yaw
+        # Grasps across a short side sit near ±π (``_grasp_yaw``): take the nearer equivalent yaw. Other grasps
+        # spread around natural yaw, across the point where the nearer one switches, so they turn to this one
+        # unless that is nearly a half turn (ambiguous, and slow).
+        if abs(_wrap(psi - yaw)) > (np.pi / 2 if _grasped_across(spec.target) else 2.6):
             psi = _wrap(psi + np.pi)
         q_carry = top_down(psi)
         dq = quat_mul(q_carry, quat_conj(q_grasp))
@@ -272,7 +291,8 @@ def _plan_drawer(spec: TaskSpec, env: Env, rng) -> list[Waypoint]:
     # Push the drawer's front plate beside the handle (pushing the bar itself, the closed fingertips can
     # catch it and drag the drawer open again on the way back).
     plate_x = w.cabinet.base_pos[0] - 0.012  # the front plate's face when closed
-    side = rng.choice([-1.0, 1.0]) * rng.uniform(0.045, 0.055)
+    # Always the side towards the robot's home (−y): from a random side, the demonstrations' mean is the bar.
+    side = -rng.uniform(0.045, 0.055)
     if spec.drawer == "bottom":
         q = quat_mul(quat_from_rotvec((0.0, -np.pi / 4, 0.0)), top_down(0.0))
         above = h + [-0.07, side, rng.uniform(0.08, 0.11)]
