@@ -35,6 +35,8 @@ def main() -> None:
 
     embs = ("robot", "human") if a.embodiment == "both" else (a.embodiment,)
     tasks = [t for t in suite_tasks(a.suite) if a.only in t]
+    if not tasks:
+        raise SystemExit(f"no task of suite {a.suite!r} contains {a.only!r}")
     work = [(t, s, e) for t in tasks for e in embs for s in range(a.seeds)]
     t0 = time.perf_counter()
     ok, lengths, fails = Counter(), Counter(), {}
