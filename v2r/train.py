@@ -199,14 +199,14 @@ def init_distributed(device_type: str) -> Dist:
 
 
 def _refuse_what_bcz_lacks(opts: TrainOptions) -> None:
-    """BC-Z trains an action loss and a language loss only (``--no-vtcl`` switches the latter, ``--no-aux`` both
-    auxiliary switches at once); an option that would change nothing there is refused rather than ignored."""
+    """BC-Z trains an action loss and a language loss, nothing else (``--no-vtcl`` or ``--no-aux`` switches the
+    language loss off): an option that would change nothing for it is refused rather than ignored."""
     moot = [f"--no-{name}" for name in ("tcc", "vvcl") if name in opts.disable_losses and set(opts.disable_losses) != set(AUX_LOSSES)]
     if opts.terminate_weight is not None:
         moot.append("--terminate-weight")
     if moot:
-        raise UserError(f"{', '.join(moot)}: BC-Z has no such loss or action (it trains an action loss and a language loss, "
-                        "which --no-vtcl switches off)")
+        raise UserError(f"{', '.join(moot)}: BC-Z has no such loss or action (it trains an action loss and a language loss; "
+                        "--no-vtcl switches the language loss off)")
 
 
 def resolve_device(name: str | None, local_rank: int) -> torch.device:
