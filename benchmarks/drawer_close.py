@@ -1,0 +1,110 @@
+"""How a Vid2Robot checkpoint shuts a drawer: where it pushes, whether the drawer was ever shut, and whether it stayed so.
+
+    python benchmarks/drawer_close.py checkpoints/vid2robot-tiny --seed 8 9 10 11 12 13 14 15 16
+
+Reruns the *close* trials of ``v2r eval --seed SEED --prompts PROMPTS`` (the same scenes, prompts and rollouts)
+and follows the drawer and the fingers' contacts with the cabinet at every step. Per rollout it prints the
+drawer's opening at the start, the least opening at any step and at the end, whether a finger touched the handle
+bar, and how far beside the bar's centre (along the drawer's width) the gripper was while its fingers touched the
+drawer. The robot expert's fingers push the front plate 4.5–5.5 cm beside the bar and never touch the bar (on the
+−y side in version 2 of the demonstrators, on a random side in version 1). The summary counts the failures that
+shut the drawer at some step (opening ≤ 2 cm, the judge's *closed*) and then left it open again, or ended within
+2 cm and still failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pybullet as p
+import torch
+
+from v2r.checkpoint import load_checkpoint
+from v2r.data.prompt import prompt_from_frames
+from v2r.eval import make_prompt_video, plan_trials
+from v2r.rollout import prepare_for_inference, run_rollout
+from v2r.sim.env import Env
+from v2r.sim.robot import FINGER_JOINTS
+from v2r.sim.tasks import CLOSED_MAX, get_task
+
+
+class Watched:
+    """A policy, for ``run_rollout``, that records the drawer's opening and the arm's contacts before each step."""
+
+    can_terminate = True
+
+    def __init__(self, model: torch.nn.Module, env: Env, drawer: str):
+        self.model, self.env, self.drawer, self.config = model, env, drawer, model.config
+        self.opening: list[float] = []
+        self.on_bar = False  # a finger touched the handle bar
+        self.offsets: list[float] = []  # gripper y beside the bar's centre while a finger touches the drawer or its bar
+
+    def start_episode(self, prompt: torch.Tensor):
+        return self.model.start_episode(prompt)
+
+    def act(self, episode, frame: torch.Tensor) -> dict:
+        w = self.env.world
+        link = w.cabinet.links[self.drawer]
+        self.opening.append(w.cabinet.q(w.client, self.drawer))
+        # the fingers' contacts only: the expert's hand, behind its fingertips, meets the bar's front once the drawer is
+        # shut, and backs off from it freely
+        touched = {c[4] for c in p.getContactPoints(bodyA=self.env.agent.body, bodyB=w.cabinet.body, physicsClientId=w.client)
+                   if c[3] in FINGER_JOINTS}
+        if touched & {link, link + 1}:
+            self.on_bar |= link + 1 in touched
+            self.offsets.append(float(self.env.proprio()[1] - w.cabinet.handle_pos(w.client, self.drawer)[1]))
+        return self.model.act(episode, frame)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoint")
+    ap.add_argument("--seed", type=int, nargs="+", default=[8], help="Development seeds, not ones whose tables you report.")
+    ap.add_argument("--trials", type=int, default=3, help="Rollouts per task and prompt source.")
+    ap.add_argument("--prompts", default="robot,human")
+    ap.add_argument("--suite", default="paper9")
+    ap.add_argument("--max-steps", type=int, default=120)
+    ap.add_argument("--decoding", default=None, help="Vid2Robot's decoding (v2r eval --decoding; default: ensemble).")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    model, config, _, meta = load_checkpoint(args.checkpoint)
+    model = prepare_for_inference(model, decoding=args.decoding)[0]
+    render_size = int(meta.get("data", {}).get("image_size", 128))
+    control_hz = float(meta.get("data", {}).get("control_hz", 5.0))
+    rows = []
+    print(f"{'task':22s} {'seed':>4s} {'prompt':>9s} {'success':>7s}  opening cm: {'start':>5s} {'least':>5s} {'end':>5s}  "
+          f"{'on bar':>6s} {'beside bar, cm':>14s}")
+    for seed in args.seed:
+        for trial in plan_trials(args.suite, args.prompts.split(","), args.trials, seed):
+            spec = get_task(trial.task)
+            if spec.verb != "close":
+                continue
+            prompt = prompt_from_frames(make_prompt_video(trial, render_size), n=config.model.prompt_frames, size=config.model.image_size)
+            with Env(trial.task, trial.scene_seed, render_size, control_hz=control_hz) as env:
+                watched = Watched(model, env, spec.drawer)
+                result = run_rollout(watched, env, [prompt], max_steps=args.max_steps, keep_frames=False)
+                end = env.world.cabinet.q(env.world.client, spec.drawer)
+            beside = float(np.median(watched.offsets)) if watched.offsets else float("nan")
+            row = dict(success=bool(result.evaluation["success"]), start=watched.opening[0], least=min(watched.opening + [end]),
+                       end=end, on_bar=watched.on_bar, beside=beside)
+            rows.append(row)
+            print(f"{trial.task[:22]:22s} {seed:4d} {trial.source + ' ' + str(trial.index):>9s} {str(row['success']):>7s}  "
+                  f"{'':11s} {100 * row['start']:5.1f} {100 * row['least']:5.1f} {100 * end:5.1f}  {str(watched.on_bar):>6s} "
+                  f"{100 * beside:14.1f}", flush=True)
+    if not rows:
+        raise SystemExit(f"no close trials in suite {args.suite!r}")
+    failed = [r for r in rows if not r["success"]]
+    shut = [r for r in failed if r["least"] <= CLOSED_MAX]
+    beside = [abs(r["beside"]) for r in rows if np.isfinite(r["beside"])]
+    print(f"\n{args.checkpoint}, seed {', '.join(map(str, args.seed))}: {len(rows)} rollouts, {len(rows) - len(failed)} succeeded; "
+          f"{sum(r['least'] <= CLOSED_MAX for r in rows)} shut the drawer at some step; {sum(r['on_bar'] for r in rows)} touched the bar")
+    print(f"of the {len(failed)} failures, {len(shut)} had shut it: {sum(r['end'] > CLOSED_MAX for r in shut)} left it open again "
+          f"(more than {100 * CLOSED_MAX:.0f} cm), {sum(r['end'] <= CLOSED_MAX for r in shut)} ended within it yet failed (touching it when judged, or no terminate)")
+    if beside:
+        print(f"pushing {np.median(beside) * 100:.1f} cm beside the bar's centre (median; 10th–90th percentile "
+              f"{np.percentile(beside, 10) * 100:.1f}–{np.percentile(beside, 90) * 100:.1f})")
+
+
+if __name__ == "__main__":
+    main()
