@@ -21,10 +21,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# The demonstrations' version: raised whenever a change alters the episodes a seed gives, so that `v2r collect`
-# refuses to extend a dataset with episodes of another version. 2: no hidden coin flips (module docstring).
-VERSION = 2
-
 from v2r.actions import Mode, make_action
 from v2r.sim import cabinet as cab
 from v2r.sim.env import Env
@@ -33,6 +29,10 @@ from v2r.sim.tasks import NEAR_DIST, TaskSpec
 from v2r.sim.transforms import (matrix_from_quat, quat_conj, quat_from_axes, quat_from_rotvec, quat_mul,
                                 rotate, rotvec_from_quat, rotvec_to_action_rot, slerp, top_down)
 from v2r.sim.world import COUNTER_REGION
+
+# The demonstrations' version: raised whenever a change alters the episodes a seed gives, so that `v2r collect`
+# refuses to extend a dataset with episodes of another version. 2: no hidden coin flips (module docstring).
+VERSION = 2
 
 OPEN, CLOSED = 0.0, 1.0
 MAX_STEPS_PER_WAYPOINT = 25
