@@ -1,5 +1,3 @@
-import importlib.util
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -11,15 +9,10 @@ from v2r.sim.env import Env
 from v2r.sim.experts import RobotExpert
 from v2r.sim.tasks import CLOSED_MAX
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "drawer_close.py"
-
 
 @pytest.fixture(scope="module")
-def bench():
-    spec = importlib.util.spec_from_file_location("drawer_close", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def bench(load_benchmark):
+    return load_benchmark("drawer_close")
 
 
 class ExpertPolicy:

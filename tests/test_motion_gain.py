@@ -1,16 +1,10 @@
-import importlib.util
-from pathlib import Path
 from types import SimpleNamespace
 
 import torch
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "motion_gain.py"
 
-
-def test_only_the_motion_is_scaled():
-    spec = importlib.util.spec_from_file_location("motion_gain", SCRIPT)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+def test_only_the_motion_is_scaled(load_benchmark):
+    bench = load_benchmark("motion_gain")
     chunk = torch.arange(44, dtype=torch.float32).reshape(4, 11)
 
     class Policy:

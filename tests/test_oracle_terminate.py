@@ -1,5 +1,3 @@
-import importlib.util
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -9,15 +7,10 @@ import torch
 from v2r.actions import Mode, make_action
 from v2r.rollout import run_rollout
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "oracle_terminate.py"
-
 
 @pytest.fixture(scope="module")
-def bench():
-    spec = importlib.util.spec_from_file_location("oracle_terminate", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def bench(load_benchmark):
+    return load_benchmark("oracle_terminate")
 
 
 class ScriptedPolicy:
