@@ -13,9 +13,10 @@ from v2r.checkpoint import save_checkpoint
 from v2r.cli import app
 from v2r.eval import plan_trials, summarize
 from v2r.seeds import is_eval_seed
+from v2r.sim.experts import VERSION
 
 runner = CliRunner()
-DATA = {"data": {"image_size": 48, "control_hz": 5.0}}
+DATA = {"data": {"image_size": 48, "control_hz": 5.0, "experts_version": VERSION}}
 
 
 def test_plan_shares_scenes_and_stays_out_of_training_seeds():
@@ -100,8 +101,9 @@ def test_summarize_counts_by_verb_and_milestone():
 
 def test_eval_fills_a_row_per_checkpoint(tmp_path):
     ckpts = []
-    for name, mode in [("moves", Mode.ARM), ("quits", Mode.TERMINATE)]:
-        save_checkpoint(tmp_path / name, constant_policy(mode), MICRO, ActionSpace(), extra=DATA)
+    older = {"data": {k: v for k, v in DATA["data"].items() if k != "experts_version"}}  # a checkpoint from before the field
+    for name, mode, extra in [("moves", Mode.ARM, DATA), ("quits", Mode.TERMINATE, older)]:
+        save_checkpoint(tmp_path / name, constant_policy(mode), MICRO, ActionSpace(), extra=extra)
         ckpts += ["--checkpoint", str(tmp_path / name)]
     out = tmp_path / "eval"
     stale = out / "videos" / "vid2robot_moves" / "open_middle_drawer_robot_0_success"  # an earlier eval's
@@ -126,6 +128,11 @@ def test_eval_fills_a_row_per_checkpoint(tmp_path):
     assert len(videos) == len(records) and not stale.exists()
     assert {v.parent.parent.name for v in videos} == {"vid2robot_moves", "vid2robot_quits"}
     assert "Table I layout" in result.output and "Partial success" in result.output
+    assert report["protocol"]["experts_version"] == VERSION >= 2
+    assert report["trained_on_experts"] == {"vid2robot (moves)": VERSION, "vid2robot (quits)": 1}
+    words = " ".join(result.output.split())  # the console wraps the note at its width
+    assert words.count("note:") == 1
+    assert f"note: vid2robot (quits) learnt from version 1 of the scripted demonstrators, and these prompt videos are version {VERSION}'s" in words
 
 
 def test_report_path_and_seed_are_checked_before_any_rollout(tmp_path):

@@ -146,6 +146,20 @@ def test_resume_refuses_data_of_another_size_and_warns_of_another_precision(data
         train(_opts(data, tmp_path, steps=3, resume=True))
 
 
+def test_a_checkpoint_records_which_demonstrators_collected_its_data(data, tmp_path):
+    import shutil
+
+    from v2r.checkpoint import read_checkpoint_meta, training_experts_version
+
+    root = shutil.copytree(data, tmp_path / "data", ignore=shutil.ignore_patterns("cache"))
+    index = json.loads((root / "index.json").read_text())
+    assert "experts_version" not in index  # as datasets collected before the field
+    older = train(_opts(root, tmp_path / "older", steps=1)).checkpoint
+    (root / "index.json").write_text(json.dumps({**index, "experts_version": 2}))
+    newer = train(_opts(root, tmp_path / "newer", steps=1)).checkpoint
+    assert [training_experts_version(read_checkpoint_meta(c)) for c in (older, newer)] == [1, 2]
+
+
 def test_checkpoints_are_ordered_by_step_not_by_name(tmp_path):
     from v2r.train import step_checkpoints
 

@@ -142,6 +142,12 @@ def training_camera(meta: dict) -> tuple[int, float]:
     return int(data.get("image_size", 128)), float(data.get("control_hz", 5.0))
 
 
+def training_experts_version(meta: dict) -> int:
+    """A checkpoint's ``config.json`` → the version of the scripted demonstrators (``v2r.sim.experts.VERSION``)
+    that collected its training data; checkpoints from before the field was recorded were trained on version 1."""
+    return int(meta.get("data", {}).get("experts_version", 1))
+
+
 def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[nn.Module, Config, ActionSpace, dict]:
     """Rebuild the policy a checkpoint describes and load its weights → (model in eval mode, config, action
     space, the rest of config.json)."""

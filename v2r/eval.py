@@ -185,7 +185,8 @@ def run_evaluation(
     evaluation (the same protocol, and checkpoints with the same weights) keeps them and runs only the rest;
     the caller deletes the file once the report is written. ``progress`` is called with each trial's records,
     the kept ones first."""
-    from v2r.checkpoint import read_checkpoint_meta, training_camera
+    from v2r.checkpoint import read_checkpoint_meta, training_camera, training_experts_version
+    from v2r.sim.experts import VERSION as experts_version
 
     checkpoints = list(dict.fromkeys(map(str, checkpoints)))
     decoding = resolve_decoding(decoding)
@@ -265,8 +266,9 @@ def run_evaluation(
     return {
         "protocol": {"suite": suite, "tasks": sorted({t.task for t in plan}), "sources": list(dict.fromkeys(t.source for t in plan)), "trials": trials, "seed": seed,
                      "max_steps": max_steps, "image_size": render_size, "control_hz": control_hz, "decoding": decoding,
-                     "terminate_after": terminate_after},
+                     "terminate_after": terminate_after, "experts_version": experts_version},
         "models": [labels[c] for c in checkpoints],
+        "trained_on_experts": {labels[c]: training_experts_version(m) for c, m in zip(checkpoints, metas)},
         "tables": summarize(records, suite),
         "records": records,
     }
@@ -386,6 +388,10 @@ def print_tables(report: dict, console) -> None:
         cells = [_pct(row[k]) for k in row if k[:1].isdigit()] + [_pct(row["held another object first"])]
         partial.add_row(row["model"], row["prompts"], row["task"], *cells)
     console.print(partial)
+    for model, version in report.get("trained_on_experts", {}).items():
+        if version != p.get("experts_version", version):
+            console.print(f"note: {model} learnt from version {version} of the scripted demonstrators, and these prompt videos "
+                          f"are version {p['experts_version']}'s", markup=False, highlight=False)
 
 
 def _pct(x: float | None) -> str:

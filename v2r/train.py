@@ -663,8 +663,10 @@ def train(
     log = MetricsLog(out, start if start > 0 else None) if dist_info.is_main else None
     # image size and control rate of the data: rollout and eval render and step the simulator as it was collected
     # the split's seed and share too: with them, a run started from this checkpoint can tell whether it splits alike
+    # the demonstrators' version: eval's prompt videos come from today's, which may not be the ones it learnt from
     policy_extra = {"data": {"fingerprint": fingerprint, "path": str(Path(opts.data).resolve()),
                              "image_size": dataset.meta.get("image_size"), "control_hz": dataset.meta.get("control_hz"),
+                             "experts_version": dataset.meta.get("experts_version", 1),
                              "split": {"seed": opts.seed, "val_fraction": t.val_fraction}}}
     if init_vit is not None:
         policy_extra["init_vit"] = init_vit
