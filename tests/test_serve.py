@@ -10,9 +10,9 @@ import torch
 from websockets.sync.client import connect
 
 from model_utils import MICRO
-from v2r.actions import ActionSpace
+from v2r.actions import ActionSpace, Mode
 from v2r.model.vid2robot import Vid2Robot
-from v2r.serve import PolicyClient, PolicyRunner, RequestError, ServerThread, validate_request
+from v2r.serve import PolicyClient, PolicyRunner, RequestError, ServerThread, Session, validate_request
 
 SIZE = MICRO.model.image_size
 
@@ -261,3 +261,45 @@ def test_client_refuses_a_request_the_server_would_drop(server, monkeypatch):
             client.infer({"prompt": video(5), "image": video(6, t=1)[0]})
         monkeypatch.undo()
         assert client.infer({"prompt": video(5), "image": video(6, t=1)[0]})["step"] == 0
+
+
+class TerminatesAt(Vid2Robot):
+    """The micro model, whose first action's mode is terminate at the given steps of an episode (from 1) and arm at the others."""
+
+    def __init__(self, steps):
+        torch.manual_seed(0)
+        super().__init__(MICRO, ActionSpace())
+        self.terminate_at = steps
+
+    def start_episode(self, prompt):
+        self.t = 0
+        return super().start_episode(prompt)
+
+    def act(self, episode, frame):
+        self.t += 1
+        out = super().act(episode, frame)
+        out["actions"][0, 0] = float(Mode.TERMINATE if self.t in self.terminate_at else Mode.ARM)
+        return out
+
+
+def test_terminate_after_holds_a_lone_terminate_as_rollout_does():
+    from v2r.errors import UserError
+
+    prompt, frames = video(5), video(6, t=6)
+    for after, expected in ((1, [0, 1, 0, 1, 1, 0]), (2, [0, 0, 0, 0, 1, 0])):
+        runner = PolicyRunner(TerminatesAt({2, 4, 5}), terminate_after=after)
+        assert runner.metadata()["terminate_after"] == after
+        session = Session()
+        requests = [{"image": f, **({"prompt": prompt} if i == 0 else {})} for i, f in enumerate(frames)]
+        replies = [runner.infer(session, validate_request(r)) for r in requests]
+        assert [int(r["terminate"]) for r in replies] == expected
+        assert [int(r["terminate"]) for r in replies] == [int(r["actions"][0, 0] == Mode.TERMINATE) for r in replies]
+    held = replies[1]["actions"][0]  # step 2's lone terminate: the arm stands still, the gripper as step 1 left it
+    assert np.allclose(held[1:7], 0.0) and held[7] == replies[0]["actions"][0, 7]
+    assert not np.allclose(replies[0]["actions"][0, 1:7], 0.0)  # the hold is not what the policy would do anyway
+    # a new prompt starts a new episode, and with it a new count: the first step's terminate is held each time
+    runner, session = PolicyRunner(TerminatesAt({1}), terminate_after=2), Session()
+    for _ in range(2):
+        assert runner.infer(session, validate_request({"image": frames[0], "prompt": prompt}))["terminate"] is False
+    with pytest.raises(UserError, match="--terminate-after must be ≥ 1"):
+        PolicyRunner(TerminatesAt(set()), terminate_after=0)

@@ -519,6 +519,7 @@ def serve(
     port: int = typer.Option(8000, min=0, max=65535, help="TCP port (0: one the OS picks)."),
     precision: str = typer.Option("auto", help="auto (bf16 for wide models, fp32 for narrow ones), fp32 or bf16."),
     decoding: Optional[str] = typer.Option(None, help=DECODING_HELP),
+    terminate_after: int = typer.Option(1, "--terminate-after", help=TERMINATE_AFTER_HELP + " The hold replaces the first row of the reply's actions."),
     device: str = typer.Option("cpu", help="cpu or cuda."),
 ) -> None:
     """Serve a policy to a robot client over a websocket (openpi's protocol).
@@ -532,6 +533,8 @@ def serve(
 
       v2r serve --checkpoint runs/v2r/checkpoints/last --host 0.0.0.0 --precision bf16
 
+      v2r serve --terminate-after 2      # a terminate counts when said at two steps running, as rollout/eval's option
+
     From Python: [i]from v2r.serve import PolicyClient; PolicyClient(port=8000).infer({"prompt": video, "image": frame})[/i]
     (openpi_client.websocket_client_policy.WebsocketClientPolicy works too).
     """
@@ -544,7 +547,7 @@ def serve(
 
     device = str(resolve_device(device, 0))
     path = checkpoint or DEFAULT_CHECKPOINT
-    runner = PolicyRunner.from_checkpoint(path, precision=precision, device=device, decoding=decoding)
+    runner = PolicyRunner.from_checkpoint(path, precision=precision, device=device, decoding=decoding, terminate_after=terminate_after)
     server = PolicyServer(runner, host, port, log=lambda msg: console.log(msg, markup=False, highlight=False))  # client text in it
     console.print(f"serving {path} ({runner.model.config.preset}, {type(runner.model).__name__}) on {device}; Ctrl-C stops", markup=False)
     try:

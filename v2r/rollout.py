@@ -31,6 +31,32 @@ def is_still(action: np.ndarray) -> bool:
     return int(action[0]) != Mode.TERMINATE and float(np.linalg.norm(action[1:4])) < STILL_M
 
 
+class TerminateGate:
+    """Counts a terminate once the policy has said it at ``after`` consecutive steps (1: at once, the paper's
+    loop). Until then the arm holds still for a step, keeping its gripper as it was, and the policy looks again,
+    as at the hold steps it was trained on (``TrainConfig.final_hold_steps``). One per episode, shared by the
+    closed loop here and ``v2r serve``, so both act alike."""
+
+    def __init__(self, after: int = 1):
+        from v2r.errors import UserError
+
+        if after < 1:
+            raise UserError(f"--terminate-after must be ≥ 1, got {after}")
+        self.after = after
+        self.said = 0  # consecutive steps at which the policy said terminate
+        self.closedness = 0.0  # the gripper command in force (every scene starts with the gripper open)
+
+    def __call__(self, action: np.ndarray) -> np.ndarray:
+        """The action to execute for the policy's ``action``: itself, or a hold while a terminate is unconfirmed."""
+        mode = int(action[0])
+        self.said = self.said + 1 if mode == Mode.TERMINATE else 0
+        if 0 < self.said < self.after:
+            return make_action(Mode.ARM, closedness=self.closedness)
+        if mode != Mode.TERMINATE:
+            self.closedness = float(action[7])
+        return action
+
+
 def prepare_for_inference(
     model: torch.nn.Module, precision: str = "auto", *, pack: bool = True, decoding: str | None = None
 ) -> tuple[torch.nn.Module, str]:
@@ -131,20 +157,13 @@ def run_rollout(
     """Run ``model`` (see ``prepare_for_inference``) in ``env`` (a ``v2r.sim.env.Env``) prompted by ``prompts``
     (each (Np, S, S, 3) uint8 at the model's size) for at most ``max_steps`` control steps in all.
 
-    A terminate counts once the policy has said it at ``terminate_after`` consecutive steps (1: at once, the
-    paper's loop). Until then the arm holds still for a step, keeping its gripper as it was, and the policy
-    looks again, as at the hold steps it was trained on (``TrainConfig.final_hold_steps``)."""
-    from v2r.errors import UserError
-
-    if terminate_after < 1:
-        raise UserError(f"--terminate-after must be ≥ 1, got {terminate_after}")
+    A terminate counts once the policy has said it at ``terminate_after`` consecutive steps (``TerminateGate``)."""
+    gate = TerminateGate(terminate_after)
     size = model.config.model.image_size
     weights = next(iter(model.parameters()), None) if hasattr(model, "parameters") else None
     device = weights.device if weights is not None else torch.device("cpu")  # the inputs go where the weights are
     result = RolloutResult()
     which = 0
-    said_terminate = 0  # consecutive steps at which the policy said terminate
-    closedness = 0.0  # the gripper command in force (every scene starts with the gripper open)
     policy_time = 0.0
     start = time.perf_counter()
     with torch.no_grad():
@@ -154,20 +173,16 @@ def run_rollout(
             t0 = time.perf_counter()
             out = model.act(episode, torch.from_numpy(square_resize(frame, size) if frame.shape[0] != size else frame).to(device))
             policy_time += time.perf_counter() - t0
-            action = out["actions"][0].cpu().numpy()
-            mode = int(action[0])
+            said = out["actions"][0].cpu().numpy()
             if keep_frames:
                 result.frames.append(frame)
-            result.modes.append(mode)
+            result.modes.append(int(said[0]))
             result.prompt_of_step.append(which)
             result.steps += 1
-            said_terminate = said_terminate + 1 if mode == Mode.TERMINATE else 0
-            if 0 < said_terminate < terminate_after:  # not said often enough yet: hold still and look again
-                action, mode = make_action(Mode.ARM, closedness=closedness), Mode.ARM
-            elif mode != Mode.TERMINATE:
-                closedness = float(action[7])
+            action = gate(said)
+            mode = int(action[0])
             if mode == Mode.TERMINATE and which + 1 < len(prompts):
-                which, said_terminate = which + 1, 0
+                which, gate.said = which + 1, 0
                 result.prompt_switches.append(result.steps)
                 episode = model.start_episode(torch.from_numpy(prompts[which]).to(device))
                 continue

@@ -19,8 +19,10 @@ Observation keys (a request):
   ``reset``   bool, optional — start a new episode with the last prompt (clears the frame history).
 Reply keys:
   ``actions`` (Hz, 11) float32, the decoded action chunk ``[mode, gx, gy, gz, θxy, θyz, θzx, c, bx, by, bθ]``;
-  ``bins`` (Hz, 11) int64; ``terminate`` bool (the first action's mode is terminate); ``step`` int, the control
-  step within the episode; ``policy_timing`` {``infer_ms``}.
+  its first row is the one to execute: with ``--terminate-after N`` a terminate the policy has not yet said at N
+  consecutive steps is replaced there by a hold (``v2r.rollout.TerminateGate``, as ``v2r rollout`` does);
+  ``bins`` (Hz, 11) int64, the policy's own argmax bins; ``terminate`` bool (the first action's mode is
+  terminate); ``step`` int, the control step within the episode; ``policy_timing`` {``infer_ms``}.
 
 Each connection has its own episode (prompt latents and frame history), so clients send one frame per step
 and several clients are served independently. Inference runs in one worker thread at a time: a 2-core
@@ -123,6 +125,7 @@ class Session:
     prompt: np.ndarray | None = None
     episode: Any = None
     step: int = 0
+    gate: Any = None  # the episode's TerminateGate
     stats: dict = field(default_factory=lambda: {"requests": 0, "errors": 0})
 
 
@@ -130,11 +133,14 @@ class PolicyRunner:
     """A loaded policy plus the preprocessing a raw request needs; thread-safe (one inference at a time)."""
 
     def __init__(self, model: torch.nn.Module, precision: str = "auto", device: str = "cpu", decoding: str | None = None,
-                 camera: tuple[int, float] | None = None):
+                 camera: tuple[int, float] | None = None, terminate_after: int = 1):
         """``camera``: (render side, control Hz) of the training data (``v2r.checkpoint.training_camera``), sent
-        to clients in the metadata so they can match it; None for a model that has no checkpoint."""
-        from v2r.rollout import prepare_for_inference
+        to clients in the metadata so they can match it; None for a model that has no checkpoint.
+        ``terminate_after``: as ``v2r rollout --terminate-after``."""
+        from v2r.rollout import TerminateGate, prepare_for_inference
 
+        TerminateGate(terminate_after)  # a bad value fails here, at start-up, not at a client's first request
+        self.terminate_after = terminate_after
         self.device = torch.device(device)
         self.model, self.precision = prepare_for_inference(model.to(self.device), precision, decoding=decoding)
         self.lock = threading.Lock()
@@ -143,11 +149,13 @@ class PolicyRunner:
         self.camera = camera
 
     @classmethod
-    def from_checkpoint(cls, path, precision: str = "auto", device: str = "cpu", decoding: str | None = None) -> "PolicyRunner":
+    def from_checkpoint(cls, path, precision: str = "auto", device: str = "cpu", decoding: str | None = None,
+                        terminate_after: int = 1) -> "PolicyRunner":
         from v2r.checkpoint import load_checkpoint, training_camera
 
         model, _, _, meta = load_checkpoint(path, device=device)
-        return cls(model, precision=precision, device=device, decoding=decoding, camera=training_camera(meta))
+        return cls(model, precision=precision, device=device, decoding=decoding, camera=training_camera(meta),
+                   terminate_after=terminate_after)
 
     def metadata(self) -> dict:
         m = self.model.config.model
@@ -156,6 +164,7 @@ class PolicyRunner:
             "policy": type(self.model).__name__,
             "precision": self.precision,
             "decoding": getattr(self.model, "decoding", None),
+            "terminate_after": self.terminate_after,
             "preset": self.model.config.preset,
             "image_size": m.image_size,
             # what the training frames were rendered at, before the resize to image_size, and their rate
@@ -176,6 +185,7 @@ class PolicyRunner:
 
     def infer(self, session: Session, request: dict) -> dict:
         from v2r.data.prompt import prompt_from_frames
+        from v2r.rollout import TerminateGate
 
         if request["prompt"] is not None:
             session.prompt = prompt_from_frames(request["prompt"], n=self.prompt_frames, size=self.size)
@@ -183,7 +193,7 @@ class PolicyRunner:
         if request["reset"] or session.episode is None:
             if session.prompt is None:
                 raise RequestError("no prompt yet: send 'prompt' (T, H, W, 3) uint8 with the first request of an episode")
-            session.episode, session.step = None, 0
+            session.episode, session.step, session.gate = None, 0, TerminateGate(self.terminate_after)
         start = time.perf_counter()
         with self.lock, torch.no_grad():
             if session.episode is None:
@@ -192,6 +202,7 @@ class PolicyRunner:
         infer_ms = (time.perf_counter() - start) * 1000
         session.step += 1
         actions = out["actions"].cpu().numpy().astype(np.float32)
+        actions[0] = session.gate(actions[0])
         return {
             "actions": actions,
             "bins": out["bins"].cpu().numpy().astype(np.int64),
