@@ -81,6 +81,26 @@ def test_a_model_that_fails_to_load_in_a_worker_is_an_error_not_a_hang(tmp_path)
         signal.signal(signal.SIGALRM, old)
 
 
+def test_a_pool_whose_terminate_blocks_does_not_hold_up_the_error():
+    # Pool.terminate once blocked for good in the test above, on a loaded machine: the wait on it is bounded
+    import threading
+
+    from v2r.eval import _terminate_pool
+
+    class StuckPool:
+        called = threading.Event()
+
+        def terminate(self):
+            self.called.set()
+            threading.Event().wait()  # never returns, as the stuck task thread did
+
+    pool = StuckPool()
+    caller = threading.Thread(target=_terminate_pool, args=(pool, 0.2), daemon=True)
+    caller.start()
+    caller.join(5)
+    assert pool.called.is_set() and not caller.is_alive()
+
+
 def test_summarize_counts_by_verb_and_milestone():
     def rec(model, verb, success, progress, task, other=False):
         names = ["reached", "grasped", "lifted", "terminated"]

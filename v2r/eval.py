@@ -20,6 +20,7 @@ import multiprocessing as mp
 import os
 import re
 import shutil
+import threading
 from collections import Counter, defaultdict
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -120,6 +121,15 @@ def _init_worker(checkpoints: list[str], threads: int, precision: str, decoding:
     for path in checkpoints:
         model, config, space, meta = load_checkpoint(path, device=device)
         _MODELS[path] = (prepare_for_inference(model, precision, decoding=decoding)[0], config, space, meta)
+
+
+def _terminate_pool(pool, wait_s: float = 30.0) -> None:
+    """Pool.terminate signals the workers and then waits on its task thread, which can block for ever on the result
+    queue's lock when a worker was killed holding it (seen on a loaded machine after a worker failed to load its
+    model): past wait_s, stop waiting, so that the error that ended the evaluation is raised, not a hang."""
+    closer = threading.Thread(target=pool.terminate, daemon=True)
+    closer.start()
+    closer.join(wait_s)
 
 
 def _run_trial(args: tuple) -> list[dict]:
@@ -256,7 +266,7 @@ def run_evaluation(
                 progress(batch)
     finally:
         if pool is not None:
-            pool.terminate()
+            _terminate_pool(pool)
         if log is not None:
             log.close()
         _MODELS.clear()
