@@ -12,6 +12,16 @@ both sides' successes on those, the difference, and the number of discordant sce
 succeeded. Under the hypothesis that the two are equally good each discordant scene is a fair coin, so the
 difference has standard error √discordant (McNemar's test); the rule we ship by is a gain of more than one.
 ``--per-task`` adds successes per task and per prompt source.
+
+A training run has luck of its own, which the rollouts' √discordant does not see: two fine-tunes that differed
+only in ``--seed`` differed by 3.8 of those standard errors. So ``--b`` may be given once per training run of
+one recipe (each with that run's reports):
+
+    python benchmarks/paired_success.py --a SHIPPED_REPORTS --b SEED0_REPORTS --b SEED1_REPORTS
+
+prints each run against A, then their mean difference with the standard error of a mean of k runs: the larger
+of the spread between the runs' differences (their sample standard deviation / √k) and the rollouts' own
+(√(Σ discordant) / k). A recipe ships when that mean gain is more than one of those.
 """
 
 from __future__ import annotations
@@ -19,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections import Counter
 from pathlib import Path
 
 MILESTONES = ("reached", "grasped", "released", "success")
@@ -60,23 +69,13 @@ def describe(name: str, records: dict[tuple, dict]) -> str:
     return f"{name} ({checkpoints}): {len(recs)} rollouts, {' / '.join(MILESTONES)} {counts}, terminated early {early}"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--a", nargs="+", type=Path, required=True, help="reports of the first checkpoint")
-    parser.add_argument("--b", nargs="+", type=Path, required=True, help="reports of the second checkpoint")
-    parser.add_argument("--a-model", default="", help="only A records whose checkpoint path contains this")
-    parser.add_argument("--b-model", default="", help="only B records whose checkpoint path contains this")
-    parser.add_argument("--per-task", action="store_true", help="also successes per task and prompt source")
-    args = parser.parse_args()
-
-    a, b = load_side(args.a, args.a_model), load_side(args.b, args.b_model)
-    print(describe("A", a))
-    print(describe("B", b))
+def compare(a: dict[tuple, dict], b: dict[tuple, dict], name: str) -> tuple[int, int]:
+    """Print the paired comparison of A and one B → (B − A, discordant scenes)."""
     shared = sorted(set(a) & set(b))
     if not shared:
-        raise SystemExit("A and B share no scene: evaluate both with the same --seed, --trials and --prompts")
+        raise SystemExit(f"A and {name} share no scene: evaluate both with the same --seed, --trials and --prompts")
     if len(shared) < max(len(a), len(b)):  # the lines above count them; the comparison below cannot
-        print(f"left out of the pairing: {len(a) - len(shared)} scenes only A has, {len(b) - len(shared)} only B has")
+        print(f"left out of the pairing: {len(a) - len(shared)} scenes only A has, {len(b) - len(shared)} only {name} has")
     moved = [k for k in shared if a[k]["scene_seed"] != b[k]["scene_seed"]]
     if moved:
         raise SystemExit(f"{len(moved)} scenes have the same trial but another scene seed, e.g. {moved[0]}: "
@@ -86,21 +85,49 @@ def main() -> None:
     discordant = sum(a[k]["success"] != b[k]["success"] for k in shared)
     se = math.sqrt(discordant)
     ratio = f"{(wins_b - wins_a) / se:+.1f} standard errors" if discordant else "no discordant scene"
-    print(f"{len(shared)} paired scenes: A {wins_a}, B {wins_b}, B − A {wins_b - wins_a:+d}, "
+    print(f"{len(shared)} paired scenes: A {wins_a}, {name} {wins_b}, {name} − A {wins_b - wins_a:+d}, "
           f"discordant {discordant}, standard error {se:.1f}: {ratio}")
+    return wins_b - wins_a, discordant
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--a", nargs="+", type=Path, required=True, help="reports of the first checkpoint")
+    parser.add_argument("--b", nargs="+", type=Path, required=True, action="append",
+                        help="reports of the second checkpoint; give --b once per training run to judge a recipe over its runs")
+    parser.add_argument("--a-model", default="", help="only A records whose checkpoint path contains this")
+    parser.add_argument("--b-model", default="", help="only B records whose checkpoint path contains this")
+    parser.add_argument("--per-task", action="store_true", help="also successes per task and prompt source")
+    args = parser.parse_args()
+
+    a = load_side(args.a, args.a_model)
+    runs = [load_side(paths, args.b_model) for paths in args.b]
+    print(describe("A", a))
+    differences, discordants = [], []
+    for i, b in enumerate(runs):
+        name = "B" if len(runs) == 1 else f"B{i + 1}"
+        print(describe(name, b))
+        difference, discordant = compare(a, b, name)
+        differences.append(difference)
+        discordants.append(discordant)
+    if len(runs) > 1:
+        k = len(runs)
+        mean = sum(differences) / k
+        spread = math.sqrt(sum((d - mean) ** 2 for d in differences) / (k - 1) / k)
+        rollouts = math.sqrt(sum(discordants)) / k
+        se = max(spread, rollouts)
+        ratio = f"{mean / se:+.1f} standard errors" if se else "no discordant scene"
+        print(f"B over {k} training runs: mean B − A {mean:+.1f} ({', '.join(f'{d:+d}' for d in differences)}), standard error {se:.1f} "
+              f"(the larger of the runs' spread {spread:.1f} and the rollouts' {rollouts:.1f}): {ratio}")
 
     if args.per_task:
+        common = sorted(set(a).intersection(*runs))
+        sides = {"A": a, **({"B": runs[0]} if len(runs) == 1 else {f"B{i + 1}": b for i, b in enumerate(runs)})}
         for label, field in (("task", "task"), ("prompts", "source")):
-            per_a, per_b = Counter(), Counter()
-            total = Counter()
-            for k in shared:
-                total[a[k][field]] += 1
-                per_a[a[k][field]] += a[k]["success"]
-                per_b[b[k][field]] += b[k]["success"]
-            print(f"\n{label:54s} {'A':>4s} {'B':>4s} {'of':>4s}")
-            for value in sorted(total):
-                print(f"{value:54s} {per_a[value]:4d} {per_b[value]:4d} {total[value]:4d}")
-
+            print(f"\n{label:54s} " + " ".join(f"{name:>4s}" for name in sides) + f" {'of':>4s}")
+            for value in sorted({a[k][field] for k in common}):
+                keys = [k for k in common if a[k][field] == value]
+                print(f"{value:54s} " + " ".join(f"{sum(side[k]['success'] for k in keys):4d}" for side in sides.values()) + f" {len(keys):4d}")
 
 if __name__ == "__main__":
     main()

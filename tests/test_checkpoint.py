@@ -156,3 +156,81 @@ def test_pretrained_vit_mismatch_is_a_clear_error(tmp_path):
     (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 20)
     with pytest.raises(UserError, match="not a readable safetensors"):
         load_vit_weights(vit, tmp_path / "bad.safetensors")
+
+
+def _fine_tunes(tmp_path, n=2):
+    """A start and ``n`` fine-tunes of it (its weights, moved by different noise), saved as `v2r train
+    --init-from` saves them → (start path, fine-tune paths)."""
+    from v2r.files import file_sha256
+
+    space = ActionSpace()
+    torch.manual_seed(0)
+    start = save_checkpoint(tmp_path / "start", Vid2Robot(MICRO, space), MICRO, space, extra={"step": 10})
+    record = {"path": str(start), "sha256": file_sha256(start / "model.safetensors"), "step": 10}
+    tunes = []
+    for i in range(n):
+        model = load_checkpoint(start)[0]
+        with torch.no_grad():
+            for p in model.parameters():
+                p.add_(torch.randn_like(p) * 0.01)
+        tunes.append(save_checkpoint(tmp_path / f"tune{i}", model, MICRO, space, extra={"step": 5, "init_from": record,
+                                                                                         "data": {"image_size": 128, "control_hz": 5.0, "split": {"seed": i}}}))
+    return start, tunes
+
+
+def test_average_is_the_mean_of_the_weights_and_records_its_ingredients(tmp_path):
+    from safetensors.torch import load_file
+
+    from v2r.checkpoint import average_checkpoints
+
+    start, tunes = _fine_tunes(tmp_path, 3)
+    out = average_checkpoints(tunes, tmp_path / "soup")
+    model, config, space, meta = load_checkpoint(out)
+    states = [load_file(str(t / "model.safetensors")) for t in tunes]
+    for k, v in model.state_dict().items():
+        expected = sum(s[k].double() for s in states) / 3
+        assert torch.equal(v, expected.float()), k
+    assert config == MICRO and [r["path"] for r in meta["averaged_from"]] == [str(t.resolve()) for t in tunes]
+    assert meta["data"] == {"image_size": 128, "control_hz": 5.0}  # the seeds' splits differ, so none is the average's
+    # a start averaged with its fine-tune, and an average with a further fine-tune of the same start, share that start too
+    average_checkpoints([start, tunes[0]], tmp_path / "wise")
+    average_checkpoints([out, tunes[1]], tmp_path / "again")
+
+
+def test_average_refuses_what_does_not_average(tmp_path):
+    from v2r.checkpoint import average_checkpoints
+
+    start, tunes = _fine_tunes(tmp_path)
+    torch.manual_seed(1)
+    apart = save_checkpoint(tmp_path / "apart", Vid2Robot(MICRO, ActionSpace()), MICRO, ActionSpace())
+    bigger = MICRO.replace(model={"decoder_depth": MICRO.model.decoder_depth + 1})
+    other = save_checkpoint(tmp_path / "other", Vid2Robot(bigger, ActionSpace()), bigger, ActionSpace())
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "model.safetensors").write_text("keep me")
+    cases = [
+        ([tunes[0]], tmp_path / "o1", "two or more"),
+        ([tunes[0], tmp_path / "tune0"], tmp_path / "o2", "given twice"),
+        ([tunes[0], apart], tmp_path / "o3", "no common start"),
+        ([tunes[0], other], tmp_path / "o4", "its model differs"),
+        (tunes, tmp_path / "taken", "exists"),
+    ]
+    for paths, out, message in cases:
+        with pytest.raises(UserError, match=message):
+            average_checkpoints(paths, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["apart", "other", "start", "taken", "tune0", "tune1"]
+    assert (tmp_path / "taken" / "model.safetensors").read_text() == "keep me"
+
+
+def test_v2r_average_writes_a_checkpoint_or_says_in_one_line_why_not(tmp_path):
+    from typer.testing import CliRunner
+
+    from v2r.cli import app
+
+    _, tunes = _fine_tunes(tmp_path)
+    runner = CliRunner()
+    result = runner.invoke(app, ["average", *map(str, tunes), "--out", str(tmp_path / "soup")])
+    assert result.exit_code == 0 and "averaged 2 checkpoints" in result.output, result.output
+    assert load_checkpoint(tmp_path / "soup")[3]["averaged_from"][1]["path"] == str(tunes[1].resolve())
+    result = runner.invoke(app, ["average", str(tunes[0]), str(tmp_path / "nothing"), "--out", str(tmp_path / "soup2")])
+    assert result.exit_code == 2 and "no such checkpoint directory" in result.output and len(result.output.strip().splitlines()) == 1, result.output
+    assert not (tmp_path / "soup2").exists()

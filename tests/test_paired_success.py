@@ -49,3 +49,20 @@ def test_refuses_two_checkpoints_on_one_side_and_other_protocols(tmp_path):
     elsewhere = report(tmp_path / "elsewhere.json", "runs/b/last", [True], seed=8)
     out = run("--a", both, "--a-model", "runs/x", "--b", elsewhere)
     assert out.returncode != 0 and "share no scene" in out.stderr
+
+
+def test_a_recipe_over_several_training_runs_counts_their_spread(tmp_path):
+    a = report(tmp_path / "a.json", "runs/a/last", [True] * 5 + [False] * 5)
+    b1 = report(tmp_path / "b1.json", "runs/b1/last", [True] * 9 + [False])  # +4, 4 discordant
+    b2 = report(tmp_path / "b2.json", "runs/b2/last", [True] * 5 + [False] * 5)  # +0, 0 discordant
+    out = run("--a", a, "--b", b1, "--b", b2, "--per-task")
+    assert out.returncode == 0, out.stderr
+    assert "10 paired scenes: A 5, B1 9, B1 − A +4, discordant 4, standard error 2.0: +2.0 standard errors" in out.stdout
+    assert "10 paired scenes: A 5, B2 5, B2 − A +0, discordant 0" in out.stdout
+    # The runs' spread, sd(+4, +0) / √2 = 2.0, outweighs the rollouts', √4 / 2 = 1.0.
+    assert "B over 2 training runs: mean B − A +2.0 (+4, +0), standard error 2.0 (the larger of the runs' spread 2.0 and the rollouts' 1.0): +1.0 standard errors" in out.stdout
+    assert "close middle drawer" in out.stdout and "   5    9    5   10" in out.stdout
+    b3 = report(tmp_path / "b3.json", "runs/b3/last", [True] * 9 + [False])
+    out = run("--a", a, "--b", b1, "--b", b3)
+    # Runs that agree exactly leave the rollouts' noise: √(4 + 4) / 2 = 1.4.
+    assert "mean B − A +4.0 (+4, +4), standard error 1.4 (the larger of the runs' spread 0.0 and the rollouts' 1.4): +2.8 standard errors" in out.stdout

@@ -151,8 +151,6 @@ def training_experts_version(meta: dict) -> int:
 def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[nn.Module, Config, ActionSpace, dict]:
     """Rebuild the policy a checkpoint describes and load its weights → (model in eval mode, config, action
     space, the rest of config.json)."""
-    from safetensors.torch import load_file
-
     path = Path(path)
     meta = read_checkpoint_meta(path)
     try:
@@ -161,11 +159,7 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise CheckpointError(f"{path / 'config.json'}: bad config ({e})") from None
     model = build_policy(meta.get("policy", "vid2robot"), config, action_space)
-    try:
-        state = load_file(str(path / "model.safetensors"))
-    except Exception as e:  # safetensors raises several types for a corrupt file
-        raise CheckpointError(f"{path / 'model.safetensors'}: unreadable ({e})") from None
-    load_weights(model, state, source=str(path))
+    load_weights(model, _read_weights(path), source=str(path))
     return model.to(device).eval(), config, action_space, meta
 
 
@@ -189,10 +183,86 @@ def state_dict_problems(own: dict[str, torch.Tensor], state: dict[str, torch.Ten
     return problems
 
 
-def load_weights(model: nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
-    """``load_state_dict`` with one readable error listing missing, unexpected and mis-shaped tensors."""
-    own = model.state_dict()
+def _read_weights(path: Path) -> dict[str, torch.Tensor]:
+    from safetensors.torch import load_file
+
+    try:
+        return load_file(str(path / "model.safetensors"))
+    except Exception as e:  # safetensors raises several types for a corrupt file
+        raise CheckpointError(f"{path / 'model.safetensors'}: unreadable ({e})") from None
+
+
+def _check_weights_fit(own: dict[str, torch.Tensor], state: dict[str, torch.Tensor], source: str) -> None:
+    """One readable error listing the missing, unexpected and mis-shaped tensors, if ``state`` does not fit ``own``."""
     problems = state_dict_problems(own, state)
     if problems:
         raise CheckpointError(f"{source}: weights do not fit the model its config describes: {'; '.join(problems)}")
+
+
+def load_weights(model: nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
+    """``load_state_dict`` with one readable error listing missing, unexpected and mis-shaped tensors."""
+    own = model.state_dict()
+    _check_weights_fit(own, state, source)
     model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()})
+
+
+def _lineage(sha256: str | None, meta: dict) -> set[str]:
+    """The model.safetensors digests a checkpoint descends from, itself included: its ``init_from`` chain, or for
+    an average, what all of its ingredients descend from."""
+    own = {sha256} if sha256 else set()
+    if meta.get("averaged_from"):
+        return own | set.intersection(*(_lineage(r.get("sha256"), r) for r in meta["averaged_from"]))
+    parent = meta.get("init_from")
+    return own | (_lineage(parent.get("sha256"), parent) if isinstance(parent, dict) else set())
+
+
+def average_checkpoints(paths: list[str | os.PathLike], out: str | os.PathLike) -> Path:
+    """Write the uniform average of several checkpoints' weights to ``out`` (a "model soup", Wortsman et al.
+    2022) → ``out``.
+
+    Only checkpoints that descend from a common checkpoint (``v2r train --init-from`` under several seeds, or a
+    start and its fine-tunes) are averaged: two networks trained apart match their hidden units by nothing, and
+    the average of their weights is not a working model. The average is taken in float64 and stored in the
+    model's own dtype; its ``config.json`` keeps the first checkpoint's recipe and records every ingredient.
+    """
+    from v2r.files import file_sha256
+
+    paths = [Path(p) for p in paths]
+    out = Path(out)
+    if len(paths) < 2:
+        raise UserError("give two or more checkpoints to average")
+    seen: dict[Path, Path] = {}
+    for p in paths:
+        if p.resolve() in seen:
+            raise UserError(f"{p}: given twice (as {seen[p.resolve()]}); each checkpoint weighs the same, so give each once")
+        seen[p.resolve()] = p
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise UserError(f"--out {out}: exists; give a new directory (an average never overwrites a checkpoint)")
+    metas = [read_checkpoint_meta(p) for p in paths]
+    first, name = metas[0], paths[0]
+    for p, m in zip(paths[1:], metas[1:]):
+        for what, get in (("policy", lambda m: m.get("policy", "vid2robot")), ("model", lambda m: (m.get("config") or {}).get("model")),
+                          ("action ranges", lambda m: m.get("action_space")), ("frame size and control rate", lambda m: training_camera(m)),
+                          ("demonstrator version", training_experts_version)):
+            if get(m) != get(first):
+                raise CheckpointError(f"{p}: its {what} differs from {name}'s; only checkpoints of one model can be averaged")
+    digests = [file_sha256(p / "model.safetensors") for p in paths]
+    if not set.intersection(*(_lineage(d, m) for d, m in zip(digests, metas))):
+        raise CheckpointError(f"{', '.join(map(str, paths))}: no common start in their config.json records (`v2r train --init-from`); "
+                              "the weights of networks trained apart do not average into a working one")
+    model, config, action_space, _ = load_checkpoint(paths[0])
+    own = model.state_dict()
+    total = {k: torch.zeros(v.shape, dtype=torch.float64) for k, v in own.items() if v.is_floating_point()}
+    for p in paths:
+        state = _read_weights(p)
+        _check_weights_fit(own, state, source=str(p))
+        for k, v in state.items():
+            if k in total:
+                total[k] += v.double()
+            elif not torch.equal(v, own[k]):
+                raise CheckpointError(f"{p}: its {k} (not a weight, so not averaged) differs from {name}'s")
+    model.load_state_dict({**own, **{k: (v / len(paths)).to(own[k].dtype) for k, v in total.items()}})
+    shared_data = {k: v for k, v in (first.get("data") or {}).items() if all((m.get("data") or {}).get(k) == v for m in metas)}
+    ingredients = [{"path": str(p.resolve()), "sha256": d, "step": m.get("step"), "data": m.get("data", {}),
+                    **{key: m[key] for key in ("init_vit", "init_from", "averaged_from") if key in m}} for p, d, m in zip(paths, digests, metas)]
+    return save_checkpoint(out, model, config, action_space, extra={"data": shared_data, "averaged_from": ingredients})

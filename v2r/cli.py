@@ -228,6 +228,30 @@ def train(
 
 @app.command()
 @user_errors
+def average(
+    checkpoints: list[Path] = typer.Argument(..., help="Two or more checkpoint directories with a common start, e.g. one `--init-from` fine-tune under several --seed."),
+    out: Path = typer.Option(..., "--out", help="The checkpoint directory to write; must not exist yet."),
+) -> None:
+    """Average the weights of fine-tunes of one checkpoint into a new checkpoint (a model soup).
+
+    Fine-tunes that differ only in their training seed land near each other, and the average of their weights
+    works as one model whose luck is that of several runs. Checkpoints without a common start recorded in their
+    config.json (`v2r train --init-from`) are refused: the weights of networks trained apart do not average.
+
+    [b]Example[/b]
+
+      v2r average runs/warm-s0/checkpoints/last runs/warm-s1/checkpoints/last --out runs/warm-soup
+
+      v2r eval --checkpoint runs/warm-soup --suite paper9
+    """
+    from v2r.checkpoint import average_checkpoints
+
+    written = average_checkpoints(checkpoints, out)
+    console.print(f"averaged {len(checkpoints)} checkpoints' weights → {written}", markup=False, highlight=False)
+
+
+@app.command()
+@user_errors
 def pretrain(
     data: Path = typer.Option(..., "--data", help="Dataset directory written by `v2r collect` (with per-pixel classes)."),
     out: Path = typer.Option(..., "--out", help="The .safetensors file to write: the image encoder alone, in timm names."),

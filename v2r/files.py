@@ -74,6 +74,13 @@ def atomic_file(path: str | os.PathLike, suffix: str | None = None, durable: boo
         tmp.unlink(missing_ok=True)
 
 
+def file_sha256(path: str | os.PathLike) -> str:
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
 def unwritable_reason(path: str | os.PathLike) -> str | None:
     """Why a file cannot be written at ``path``, or None: checked before long work, so that it is not lost."""
     path = Path(path)

@@ -816,12 +816,11 @@ def _warm_start(opts: TrainOptions, action_space: ActionSpace, dataset: Dataset,
 
 
 def _sha256(path: Path, option: str = "--init-vit") -> str:
-    import hashlib
+    from v2r.files import file_sha256
 
     if not Path(path).is_file():
         raise UserError(f"{option} {path}: no such file")
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
+    return file_sha256(path)
 
 
 def _pretrained_episode_seeds(path: Path) -> set[int] | None:
