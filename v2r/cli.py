@@ -235,8 +235,9 @@ def average(
     """Average the weights of fine-tunes of one checkpoint into a new checkpoint (a model soup).
 
     Fine-tunes that differ only in their training seed land near each other, and the average of their weights
-    works as one model whose luck is that of several runs. Checkpoints without a common start recorded in their
-    config.json (`v2r train --init-from`) are refused: the weights of networks trained apart do not average.
+    is one working model that pools several runs (on the benchmark, about as good as its members' mean).
+    Checkpoints without a common start recorded in their config.json (`v2r train --init-from`) are refused: the
+    weights of networks trained apart do not average.
 
     [b]Example[/b]
 
