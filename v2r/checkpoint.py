@@ -241,7 +241,7 @@ def average_checkpoints(paths: list[str | os.PathLike], out: str | os.PathLike) 
     metas = [read_checkpoint_meta(p) for p in paths]
     first, name = metas[0], paths[0]
     for p, m in zip(paths[1:], metas[1:]):
-        for what, get in (("policy", lambda m: m.get("policy", "vid2robot")), ("model", lambda m: (m.get("config") or {}).get("model")),
+        for what, get in (("policy", lambda m: m.get("policy", "vid2robot")), ("model", lambda m: m["config"].get("model") if isinstance(m.get("config"), dict) else None),
                           ("action ranges", lambda m: m.get("action_space")), ("frame size and control rate", lambda m: training_camera(m)),
                           ("demonstrator version", training_experts_version)):
             if get(m) != get(first):
