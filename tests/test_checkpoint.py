@@ -205,11 +205,15 @@ def test_average_refuses_what_does_not_average(tmp_path):
     apart = save_checkpoint(tmp_path / "apart", Vid2Robot(MICRO, ActionSpace()), MICRO, ActionSpace())
     bigger = MICRO.replace(model={"decoder_depth": MICRO.model.decoder_depth + 1})
     other = save_checkpoint(tmp_path / "other", Vid2Robot(bigger, ActionSpace()), bigger, ActionSpace())
+    import shutil
+
+    shutil.copytree(tunes[0], tmp_path / "copy")  # as a run's last/ holds its newest step/
     (tmp_path / "taken").mkdir()
     (tmp_path / "taken" / "model.safetensors").write_text("keep me")
     cases = [
         ([tunes[0]], tmp_path / "o1", "two or more"),
         ([tunes[0], tmp_path / "tune0"], tmp_path / "o2", "given twice"),
+        ([tunes[0], tmp_path / "copy"], tmp_path / "o2b", "the same weights as"),
         ([tunes[0], apart], tmp_path / "o3", "no common start"),
         ([tunes[0], other], tmp_path / "o4", "its model differs"),
         (tunes, tmp_path / "taken", "exists"),
@@ -217,7 +221,7 @@ def test_average_refuses_what_does_not_average(tmp_path):
     for paths, out, message in cases:
         with pytest.raises(UserError, match=message):
             average_checkpoints(paths, out)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["apart", "other", "start", "taken", "tune0", "tune1"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["apart", "copy", "other", "start", "taken", "tune0", "tune1"]
     assert (tmp_path / "taken" / "model.safetensors").read_text() == "keep me"
 
 

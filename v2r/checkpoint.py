@@ -247,6 +247,9 @@ def average_checkpoints(paths: list[str | os.PathLike], out: str | os.PathLike) 
             if get(m) != get(first):
                 raise CheckpointError(f"{p}: its {what} differs from {name}'s; only checkpoints of one model can be averaged")
     digests = [file_sha256(p / "model.safetensors") for p in paths]
+    for i, d in enumerate(digests):
+        if d in digests[:i]:  # e.g. a run's last/ and the step/ it copies
+            raise UserError(f"{paths[i]}: the same weights as {paths[digests.index(d)]}; each checkpoint weighs the same, so give each once")
     if not set.intersection(*(_lineage(d, m) for d, m in zip(digests, metas))):
         raise CheckpointError(f"{', '.join(map(str, paths))}: no common start in their config.json records (`v2r train --init-from`); "
                               "the weights of networks trained apart do not average into a working one")
