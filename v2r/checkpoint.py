@@ -231,11 +231,6 @@ def average_checkpoints(paths: list[str | os.PathLike], out: str | os.PathLike) 
     out = Path(out)
     if len(paths) < 2:
         raise UserError("give two or more checkpoints to average")
-    seen: dict[Path, Path] = {}
-    for p in paths:
-        if p.resolve() in seen:
-            raise UserError(f"{p}: given twice (as {seen[p.resolve()]}); each checkpoint weighs the same, so give each once")
-        seen[p.resolve()] = p
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UserError(f"--out {out}: exists; give a new directory (an average never overwrites a checkpoint)")
     metas = [read_checkpoint_meta(p) for p in paths]
@@ -248,8 +243,8 @@ def average_checkpoints(paths: list[str | os.PathLike], out: str | os.PathLike) 
                 raise CheckpointError(f"{p}: its {what} differs from {name}'s; only checkpoints of one model can be averaged")
     digests = [file_sha256(p / "model.safetensors") for p in paths]
     for i, d in enumerate(digests):
-        if d in digests[:i]:  # e.g. a run's last/ and the step/ it copies
-            raise UserError(f"{paths[i]}: the same weights as {paths[digests.index(d)]}; each checkpoint weighs the same, so give each once")
+        if d in digests[:i]:  # the same path, a run's last/ and its step/, or a copy
+            raise UserError(f"{paths[i]}: the same weights as {paths[digests.index(d)]}, given twice; each checkpoint weighs the same, so give each once")
     if not set.intersection(*(_lineage(d, m) for d, m in zip(digests, metas))):
         raise CheckpointError(f"{', '.join(map(str, paths))}: no common start in their config.json records (`v2r train --init-from`); "
                               "the weights of networks trained apart do not average into a working one")
