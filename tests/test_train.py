@@ -83,6 +83,15 @@ def test_resume_after_sigterm_repeats_the_uninterrupted_run(data, tmp_path):
     assert a[-1]["loss"] != a[0]["loss"]  # the run did train
 
 
+def test_the_same_command_writes_the_same_weights_byte_for_byte(data, tmp_path):
+    # The README's reproduction of the shipped checkpoints rests on this: the same data, options and seed give the
+    # same bytes, whatever the run directory; another seed gives other weights.
+    runs = [train(_opts(data, tmp_path / name, seed=seed)).checkpoint for name, seed in (("a", 0), ("b", 0), ("c", 1))]
+    a, b, c = [(run / "model.safetensors").read_bytes() for run in runs]
+    assert a == b
+    assert a != c
+
+
 def test_runs_are_never_overwritten_or_mixed(data, tmp_path):
     train(_opts(data, tmp_path, steps=1))
     with pytest.raises(UserError, match="--resume"):
