@@ -1,5 +1,6 @@
 import json
 import re
+import shutil
 
 import pytest
 import torch
@@ -205,8 +206,6 @@ def test_average_refuses_what_does_not_average(tmp_path):
     apart = save_checkpoint(tmp_path / "apart", Vid2Robot(MICRO, ActionSpace()), MICRO, ActionSpace())
     bigger = MICRO.replace(model={"decoder_depth": MICRO.model.decoder_depth + 1})
     other = save_checkpoint(tmp_path / "other", Vid2Robot(bigger, ActionSpace()), bigger, ActionSpace())
-    import shutil
-
     shutil.copytree(tunes[0], tmp_path / "copy")  # as a run's last/ holds its newest step/
     (tmp_path / "taken").mkdir()
     (tmp_path / "taken" / "model.safetensors").write_text("keep me")
