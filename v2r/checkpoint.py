@@ -153,14 +153,20 @@ def load_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu")
     space, the rest of config.json)."""
     path = Path(path)
     meta = read_checkpoint_meta(path)
+    model, config, action_space = _policy_from_meta(path, meta)
+    load_weights(model, _read_weights(path), source=str(path))
+    rest = {k: v for k, v in meta.items() if k not in ("config", "action_space")}
+    return model.to(device).eval(), config, action_space, rest
+
+
+def _policy_from_meta(path: Path, meta: dict) -> tuple[nn.Module, Config, ActionSpace]:
+    """The untrained policy that a checkpoint's config.json describes."""
     try:
-        config = Config.from_dict(meta.pop("config"))
-        action_space = ActionSpace.from_dict(meta.pop("action_space"))
+        config = Config.from_dict(meta["config"])
+        action_space = ActionSpace.from_dict(meta["action_space"])
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise CheckpointError(f"{path / 'config.json'}: bad config ({e})") from None
-    model = build_policy(meta.get("policy", "vid2robot"), config, action_space)
-    load_weights(model, _read_weights(path), source=str(path))
-    return model.to(device).eval(), config, action_space, meta
+    return build_policy(meta.get("policy", "vid2robot"), config, action_space), config, action_space
 
 
 def state_dict_problems(own: dict[str, torch.Tensor], state: dict[str, torch.Tensor]) -> list[str]:
@@ -248,18 +254,20 @@ def average_checkpoints(paths: list[str | os.PathLike], out: str | os.PathLike) 
     if not set.intersection(*(_lineage(d, m) for d, m in zip(digests, metas))):
         raise CheckpointError(f"{', '.join(map(str, paths))}: no common start in their config.json records (`v2r train --init-from`); "
                               "the weights of networks trained apart do not average into a working one")
-    model, config, action_space, _ = load_checkpoint(paths[0])
+    model, config, action_space = _policy_from_meta(name, first)
     own = model.state_dict()
     total = {k: torch.zeros(v.shape, dtype=torch.float64) for k, v in own.items() if v.is_floating_point()}
+    reference: dict[str, torch.Tensor] = {}
     for p in paths:
         state = _read_weights(p)
         _check_weights_fit(own, state, source=str(p))
+        reference = reference or state
         for k, v in state.items():
             if k in total:
                 total[k] += v.double()
-            elif not torch.equal(v, own[k]):
+            elif not torch.equal(v, reference[k]):
                 raise CheckpointError(f"{p}: its {k} (not a weight, so not averaged) differs from {name}'s")
-    model.load_state_dict({**own, **{k: (v / len(paths)).to(own[k].dtype) for k, v in total.items()}})
+    model.load_state_dict({**reference, **{k: (v / len(paths)).to(own[k].dtype) for k, v in total.items()}})
     shared_data = {k: v for k, v in (first.get("data") or {}).items() if all((m.get("data") or {}).get(k) == v for m in metas)}
     ingredients = [{"path": str(p.resolve()), "sha256": d, "step": m.get("step"), "data": m.get("data", {}),
                     **{key: m[key] for key in ("init_vit", "init_from", "averaged_from") if key in m}} for p, d, m in zip(paths, digests, metas)]
