@@ -15,13 +15,13 @@ many did, against how many would by chance. ``--episodes LO:HI`` takes the episo
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
+from v2r.collect import failed_records
 from v2r.data.episodes import load_dataset
 
 STATS = ("length", "move", "turn", "closed")
@@ -52,8 +52,7 @@ def select(data: str, episodes: str | None) -> tuple[dict[tuple[str, str], list[
         if lo <= r["index"] < hi:
             groups[(r["task"], r["source"])].append(episode_stats(dataset.arrays(r["id"])["actions"]))
     failed: dict[str, int] = defaultdict(int)
-    for path in sorted((Path(data) / "failed").glob("*.json")):
-        record = json.loads(path.read_text())
+    for record in failed_records(Path(data)):
         if lo <= record.get("index", -1) < hi and record.get("source") == "robot":
             failed[record["task"]] += 1
     return groups, failed

@@ -136,7 +136,7 @@ def test_a_failure_record_cut_short_by_a_kill_is_skipped(tmp_path):
     (tmp_path / "failed").mkdir()
     (tmp_path / "failed" / "robot-x-1.json").write_text(json.dumps({"task": "x", "embodiment": "robot"}))
     (tmp_path / "failed" / ".robot-x-2.json.tmp7-8.json").write_text("")
-    assert v2r.collect._failed_records(tmp_path) == [{"task": "x", "embodiment": "robot"}]
+    assert v2r.collect.failed_records(tmp_path) == [{"task": "x", "embodiment": "robot"}]
 
 
 def _report_signals(args) -> dict:

@@ -94,7 +94,7 @@ def _failed_path(root: Path, job_id: str) -> Path:
     return root / "failed" / f"{job_id}.json"
 
 
-def _failed_records(root: Path) -> list[dict]:
+def failed_records(root: Path) -> list[dict]:
     """The failed episodes' records on disk; a hidden file is the leftover of a write a kill cut short."""
     fdir = root / "failed"
     files = sorted(f for f in fdir.glob("*.json") if not f.name.startswith(".")) if fdir.is_dir() else []
@@ -166,7 +166,7 @@ def _meta(args: dict, episodes: int, root: Path) -> dict:
 
     failed: dict[str, dict[str, int]] = {}
     skipped = 0
-    for r in _failed_records(root):
+    for r in failed_records(root):
         if r.get("skipped"):
             skipped += 1
             continue
@@ -276,7 +276,7 @@ def summarize(root: Path, new_records: list[dict], seconds: float) -> dict:
         row = rows.setdefault((r["task"], r["embodiment"]), {"ok": 0, "failed": 0, "frames": 0})
         row["ok"] += 1
         row["frames"] += r["length"]
-    for r in _failed_records(root):
+    for r in failed_records(root):
         if not r.get("skipped"):
             rows.setdefault((r["task"], r["embodiment"]), {"ok": 0, "failed": 0, "frames": 0})["failed"] += 1
     ran = [r for r in new_records if not r.get("skipped")]
