@@ -1,0 +1,62 @@
+"""A training run's speed and validation curve, read from its ``metrics.jsonl``: the numbers the README's tables quote.
+
+    python benchmarks/run_stats.py runs/NAME
+    python benchmarks/run_stats.py runs/NAME --every 2000
+
+Prints the median training rate in samples/s over the logged windows (10th–90th percentile) and the hours the
+training steps took (each window's steps × batch / its rate, summed: pauses, restarts and validations are not in
+it, and a machine that slows down midway shows in it where the median hides it), then every
+validation at a multiple of ``--every`` steps and the last one: action CE, position error of the expected bins
+and closedness accuracy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def read_metrics(run: Path) -> tuple[list[dict], list[dict]]:
+    path = run / "metrics.jsonl"
+    if not path.is_file():
+        raise SystemExit(f"{path}: no such file; give the run directory that v2r train --out wrote")
+    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return [r for r in records if r["split"] == "train"], [r for r in records if r["split"] == "val"]
+
+
+def batch_size(run: Path) -> int | None:
+    """From the newest checkpoint's config (the run's own, resumed or not); None before the first checkpoint."""
+    path = run / "checkpoints" / "last" / "config.json"
+    return int(json.loads(path.read_text())["config"]["train"]["batch_size"]) if path.is_file() else None
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--every", type=int, default=1000, help="print validations at multiples of this many steps")
+    args = parser.parse_args()
+
+    train, val = read_metrics(args.run)
+    if not train:
+        raise SystemExit(f"{args.run}: no training step logged yet")
+    rates = np.array([r["samples_per_s"] for r in train])
+    median, p10, p90 = np.median(rates), np.percentile(rates, 10), np.percentile(rates, 90)
+    steps, batch = train[-1]["step"], batch_size(args.run)
+    if batch:
+        ends = [r["step"] for r in train]
+        seconds = sum((end - start) * batch / r["samples_per_s"] for start, end, r in zip([0] + ends, ends, train))
+        hours = f"{seconds / 3600:.1f} h of training steps"
+    else:
+        hours = "no checkpoint yet to read the batch size from"
+    print(f"{steps} steps: median {median:.1f} samples/s (p10-p90 {p10:.1f}-{p90:.1f}), {hours}")
+    for r in val:
+        if r["step"] % args.every == 0 or r is val[-1]:
+            print(f"val@{r['step']}: CE {r['loss_ce']:.3f} pos {r['motion_error/position_mm']:.2f} mm "
+                  f"closedness accuracy {r['accuracy/closedness']:.3f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,42 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "run_stats.py"
+
+
+def make_run(folder: Path, rates: list[float], batch: int = 32) -> Path:
+    (folder / "checkpoints" / "last").mkdir(parents=True)
+    (folder / "checkpoints" / "last" / "config.json").write_text(json.dumps({"config": {"train": {"batch_size": batch}}}))
+    lines = [{"step": 10 * (i + 1), "split": "train", "samples_per_s": r} for i, r in enumerate(rates)]
+    for step, ce in ((20, 1.5), (30, 1.25), (40, 1.0)):
+        lines.append({"step": step, "split": "val", "loss_ce": ce, "motion_error/position_mm": 10 * ce, "accuracy/closedness": 0.5 + ce / 10})
+    (folder / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in sorted(lines, key=lambda r: r["step"])))
+    return folder
+
+
+def test_prints_the_median_rate_its_hours_and_the_chosen_validations(tmp_path):
+    run = make_run(tmp_path / "run", [10.0, 20.0, 30.0, 40.0, 1000.0], batch=36_000)
+    out = subprocess.run([sys.executable, str(SCRIPT), run, "--every", "20"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    # windows of 10 steps × 36,000 samples at 10, 20, 30, 40 and 1000 samples/s: 75,360 s = 20.9 h; the outlier moves
+    # the percentiles, not the median
+    assert lines[0] == "50 steps: median 30.0 samples/s (p10-p90 14.0-616.0), 20.9 h of training steps"
+    assert lines[1:] == ["val@20: CE 1.500 pos 15.00 mm closedness accuracy 0.650",
+                         "val@40: CE 1.000 pos 10.00 mm closedness accuracy 0.600"]  # 30 is not a multiple of 20
+
+
+def test_before_the_first_checkpoint_it_prints_the_rate_alone(tmp_path):
+    run = make_run(tmp_path / "run", [10.0, 20.0, 30.0])
+    (run / "checkpoints" / "last" / "config.json").unlink()
+    out = subprocess.run([sys.executable, str(SCRIPT), run], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0] == "30 steps: median 20.0 samples/s (p10-p90 12.0-28.0), no checkpoint yet to read the batch size from"
+
+
+def test_a_folder_without_metrics_is_a_one_line_error(tmp_path):
+    out = subprocess.run([sys.executable, str(SCRIPT), tmp_path], capture_output=True, text=True)
+    assert out.returncode != 0 and out.stderr.strip().endswith("no such file; give the run directory that v2r train --out wrote")
