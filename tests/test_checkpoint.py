@@ -224,6 +224,28 @@ def test_average_refuses_what_does_not_average(tmp_path):
     assert (tmp_path / "taken" / "model.safetensors").read_text() == "keep me"
 
 
+def test_average_keeps_an_equal_non_weight_entry_and_refuses_a_differing_one(tmp_path, monkeypatch):
+    from v2r.checkpoint import average_checkpoints
+
+    # neither shipped policy holds an integer buffer today; one that did (a counter, an index) must not be averaged
+    build = Vid2Robot.__init__
+
+    def with_counter(self, *args, **kwargs):
+        build(self, *args, **kwargs)
+        self.register_buffer("counter", torch.tensor([7]))
+
+    monkeypatch.setattr(Vid2Robot, "__init__", with_counter)
+    start, tunes = _fine_tunes(tmp_path)
+    model = load_checkpoint(average_checkpoints(tunes, tmp_path / "soup"))[0]
+    assert model.counter.dtype == torch.int64 and model.counter.tolist() == [7]
+    moved = load_checkpoint(tunes[1])[0]
+    moved.counter.fill_(8)
+    save_checkpoint(tunes[1], moved, MICRO, ActionSpace(), extra=load_checkpoint(tunes[1])[3])
+    with pytest.raises(CheckpointError, match=r"its counter \(not a weight, so not averaged\) differs"):
+        average_checkpoints(tunes, tmp_path / "soup2")
+    assert not (tmp_path / "soup2").exists()
+
+
 def test_v2r_average_writes_a_checkpoint_or_says_in_one_line_why_not(tmp_path):
     from typer.testing import CliRunner
 
