@@ -99,6 +99,33 @@ def test_never_terminates():
     assert set(out["actions"][:, 7].tolist()) <= {open_, closed}  # the gripper is a switch, never half closed
 
 
+def test_ensemble_executes_the_mean_of_the_chunks_covering_a_step(monkeypatch):
+    model = make_bcz().eval()
+    m = CONFIG.model
+    horizon = m.horizon
+    # three chunks whose outputs differ by step, so that each row of the mean is checkable by hand
+    chunks = [torch.full((horizon, 7), 0.1 * (i + 1)) + torch.arange(horizon)[:, None] * 0.01 for i in range(3)]
+    chunks[0][:, 6], chunks[1][:, 6], chunks[2][:, 6] = 2.0, -1.5, 1.0  # gripper logits: close, open, close
+    calls = iter(chunks)
+    monkeypatch.setattr(model, "predict_raw", lambda frames, task: next(calls)[None])
+    frame = torch.zeros(m.image_size, m.image_size, 3, dtype=torch.uint8)
+    prompt = torch.zeros(m.prompt_frames, m.image_size, m.image_size, 3, dtype=torch.uint8)
+    episode = model.start_episode(prompt)
+    out = [model.act(episode, frame)["actions"] for _ in range(3)]
+    assert horizon == 2  # so the third step's mean is of the newest chunk's row 0 and the one before's row 1
+    mean = (chunks[2][0] + chunks[1][1]) / 2
+    assert torch.allclose(out[2][0], model.action_space.from_bins(model.action_space.to_bins(model._actions(mean))[0]))
+    open_, closed = (float(ActionSpace().from_bins(np.full(11, b))[7]) for b in (0, 255))
+    assert out[1][0, 7] == closed  # mean logit (−1.5 + 2.0) / 2 > 0: closed, though the newest chunk says open
+    assert out[2][0, 7] == open_  # (1.0 − 1.5) / 2 < 0: open, though the newest chunk says close
+    model.decoding = "expectation"  # any other decoding executes the newest chunk as it is
+    calls = iter(chunks)
+    episode = model.start_episode(prompt)
+    newest = [model.act(episode, frame)["actions"] for _ in range(3)]
+    assert newest[1][0, 7] == open_ and newest[2][0, 7] == closed
+    assert torch.equal(newest[2], model.action_space.from_bins(model.action_space.to_bins(model._actions(chunks[2]))[0]))
+
+
 def test_checkpoint_round_trip(tmp_path):
     model = make_bcz()
     save_checkpoint(tmp_path / "bcz", model, CONFIG, ActionSpace())

@@ -67,8 +67,8 @@ def prepare_for_inference(
     fp32 for narrow ones, as measured by benchmarks/control_rate.py (at width 128 the matrices are too small
     for AMX to pay off), and fp32 wherever bf16 is emulated (``v2r.train.native_bf16``). On a CPU, bf16 also
     packs every linear layer's weight once (``pack``, see ``PackedLinear``). ``decoding`` sets how a Vid2Robot
-    policy turns its bin logits into actions (``v2r.actions.decode_logits``; None: the default, ``ensemble``); a
-    regression policy (BC-Z) has nothing to decode.
+    policy turns its bin logits into actions (``v2r.actions.decode_logits``; None: the default, ``ensemble``); BC-Z,
+    a regression, has no bins, and ``ensemble`` or not is all it reads of it (``BCZ.act``).
     The model is for inference only afterwards: do not train, move or save it."""
     from v2r.actions import resolve_decoding
     from v2r.errors import UserError

@@ -26,6 +26,7 @@ Where we differ, and why:
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from v2r.actions import ActionSpace, Mode
+from v2r.actions import DEFAULT_DECODING, ActionSpace, Mode, ensemble_chunks
 from v2r.config import Config
 from v2r.losses import action_accuracy
 from v2r.model.layers import images_from_frames
@@ -116,6 +117,7 @@ class ResNet18(nn.Module):
 @dataclass
 class BCZEpisode:
     task: torch.Tensor  # (1, E)
+    chunks: deque  # of (Hz, 7) raw outputs, the last Hz predicted (for the ensemble decoding)
 
 
 class BCZ(nn.Module):
@@ -125,6 +127,7 @@ class BCZ(nn.Module):
         super().__init__()
         m, b = config.model, config.bcz
         self.config, self.action_space = config, action_space
+        self.decoding = DEFAULT_DECODING  # ensemble or the newest chunk (act); set by v2r.rollout.prepare_for_inference
         self.video_encoder = ResNet18(base_width=b.base_width)
         self.video_proj = nn.Linear(self.video_encoder.out_channels, b.embed_dim)
         self.trunk = ResNet18(base_width=b.base_width, film_dim=b.embed_dim)
@@ -199,11 +202,19 @@ class BCZ(nn.Module):
     # ---- inference: the interface rollout, eval and serve use ------------------------------------------
     @torch.no_grad()
     def start_episode(self, prompt_frames: torch.Tensor) -> BCZEpisode:
-        return BCZEpisode(task=self.encode_prompt(prompt_frames[None]))
+        return BCZEpisode(task=self.encode_prompt(prompt_frames[None]), chunks=deque(maxlen=self.config.model.horizon))
 
     @torch.no_grad()
     def act(self, episode: BCZEpisode, frame: torch.Tensor) -> dict[str, torch.Tensor]:
-        actions = self._actions(self.predict_raw(frame[None], episode.task))[0]
+        """One control step → ``bins`` and ``actions`` (Hz, 11). With ``decoding == "ensemble"`` the outputs are
+        ACT's temporal ensemble of the episode's last Hz chunks, as Vid2Robot's are: here the mean of the raw arm
+        deltas and gripper logits that each chunk predicted for a step, the gripper then switched on the mean
+        logit; any other decoding executes the newest chunk (a regression has no bins to decode)."""
+        raw = self.predict_raw(frame[None], episode.task)[0].float()
+        if self.decoding == "ensemble":
+            episode.chunks.append(raw)
+            raw = ensemble_chunks(list(episode.chunks))
+        actions = self._actions(raw)
         bins, _ = self.action_space.to_bins(actions)
         return {"bins": bins, "actions": self.action_space.from_bins(bins)}
 
