@@ -129,8 +129,9 @@ def resolve_decoding(decoding: str | None) -> str:
 
 
 def ensemble_chunks(chunks: list[torch.Tensor]) -> torch.Tensor:
-    """ACT's temporal ensemble: the bin distributions (H, 11, bins) of the last chunks, oldest first, → for each of
-    the H steps from now, the mean of the distributions that the chunks still covering it predicted for it.
+    """ACT's temporal ensemble: the per-step predictions (H, ...) of the last chunks, oldest first (Vid2Robot's bin
+    distributions (H, 11, bins), BC-Z's raw outputs (H, 7)), → for each of the H steps from now, the mean of what
+    the chunks still covering it predicted for it.
 
     The chunk predicted i steps ago holds this step at its row i; the newest chunk alone covers the last step.
     ACT weighs the chunks by exp(−m·i), i counted from the oldest, with m = 0.01: over 4 chunks within 3% of the

@@ -50,7 +50,8 @@ def user_errors(fn):
 
 
 DECODING_HELP = ("Vid2Robot's bins → action: ensemble (the default: expectation of the mean distribution that the last 4 chunks "
-                 "predicted for this step, ACT's temporal ensemble), expectation (mean of each motion dimension's bins of the newest chunk) or argmax (the paper's).")
+                 "predicted for this step, ACT's temporal ensemble), expectation (mean of each motion dimension's bins of the newest chunk) or argmax (the paper's). "
+                 "BC-Z averages its last 4 chunks' outputs under ensemble and runs its newest chunk under the other two.")
 TERMINATE_AFTER_HELP = ("A terminate counts once the policy says it at this many consecutive steps; before that the arm holds still for a step "
                         "(1: the paper's loop). Under the ensemble decoding consecutive steps share chunks, so the sayings are not independent.")
 
