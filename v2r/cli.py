@@ -391,7 +391,7 @@ def rollout(
     with Env(task, scene_seed, render_size, control_hz=control_hz) as env, console.status(escape(f"rolling out {path.name} on {task or 'all objects'}")):
         result = run_rollout(model, env, prompts, max_steps=max_steps, terminate_after=terminate_after)
     summary = write_rollout(out, prompts, result, fps=control_hz, extra={"checkpoint": str(path), "prompts": prompt, "task": task, "scene_seed": scene_seed, "precision": precision, "device": device,
-                                                                         "decoding": getattr(model, "decoding", None), "terminate_after": terminate_after})
+                                                                         "decoding": model.decoding, "terminate_after": terminate_after})
     verdict = ""
     if "success" in summary:
         reached = [k for k, v in summary["milestones"].items() if v]

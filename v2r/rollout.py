@@ -76,8 +76,7 @@ def prepare_for_inference(
     if precision not in ("auto", "fp32", "bf16"):
         raise UserError(f"--precision {precision!r}: choose auto, fp32 or bf16")
     decoding = resolve_decoding(decoding)
-    if hasattr(model, "decoding"):
-        model.decoding = decoding
+    model.decoding = decoding  # both policies read it in act (BCZ: ensemble or the newest chunk)
     if precision == "auto":
         from v2r.train import native_bf16
 

@@ -163,7 +163,7 @@ class PolicyRunner:
             "server": "v2r",
             "policy": type(self.model).__name__,
             "precision": self.precision,
-            "decoding": getattr(self.model, "decoding", None),
+            "decoding": self.model.decoding,
             "terminate_after": self.terminate_after,
             "preset": self.model.config.preset,
             "image_size": m.image_size,
