@@ -62,17 +62,19 @@ def test_learning_rate_warms_up_then_follows_a_cosine_to_the_final_rate():
 
 
 def test_resume_after_sigterm_repeats_the_uninterrupted_run(data, tmp_path):
-    whole = train(_opts(data, tmp_path / "whole"))
+    whole = train(_opts(data, tmp_path / "whole", seed=1))
     assert whole.status == "finished" and whole.step == 6
 
     def interrupt(step, _):
         if step == 3:
             os.kill(os.getpid(), signal.SIGTERM)
 
-    part = train(_opts(data, tmp_path / "split"), on_step=interrupt)
+    part = train(_opts(data, tmp_path / "split", seed=1), on_step=interrupt)
     assert part.status == "interrupted" and part.step == 3
     assert (tmp_path / "split/checkpoints/last").resolve().name == "step_000003"
-    rest = train(_opts(data, tmp_path / "split", resume=True))
+    with pytest.raises(UserError, match="trained with --seed 1, not 2"):
+        train(_opts(data, tmp_path / "split", seed=2, resume=True))
+    rest = train(_opts(data, tmp_path / "split", resume=True))  # the seed, like every option, is the checkpoint's
     assert rest.status == "finished" and rest.step == 6
 
     a, b = _lines(tmp_path / "whole"), _lines(tmp_path / "split")
@@ -451,7 +453,7 @@ def test_training_batches_oversample_the_terminate_step_with_hold_steps_and_vali
     config = SMALL.replace(train={"final_step_fraction": 0.6, "final_hold_steps": 2, "val_fraction": 0.4})
     dataset = load_dataset(data)
     space = ActionSpace.from_dict(dataset.meta["action_space"])
-    train_loader, val_loader, *_ = _data(_opts(data, tmp_path, config=config), config, space, dataset, Dist())
+    train_loader, val_loader, *_ = _data(_opts(data, tmp_path, config=config, seed=0), config, space, dataset, Dist())
 
     def terminate_share(loader):  # first target of each sample is the terminate action = its final step
         return torch.cat([loader.batch(s)["actions"][..., 0, 0].flatten() == 0 for s in range(20)]).float().mean().item()

@@ -172,7 +172,7 @@ def train(
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Samples per step over all processes (default: the preset's)."),
     lr: Optional[float] = typer.Option(None, help="Peak learning rate after warmup (default: the preset's; BC-Z: its published constant rate)."),
     warmup_steps: Optional[int] = typer.Option(None, "--warmup-steps", help="Linear warmup steps (default: the preset's; BC-Z: none)."),
-    seed: int = typer.Option(0, min=0, help="Seed of the weights, the data split and every batch."),
+    seed: Optional[int] = typer.Option(None, min=0, help="Seed of the weights, the data split and every batch (default: 0, or the checkpoint's with --resume)."),
     mixture: Optional[str] = typer.Option(None, help="Pair-source weights, e.g. robot=0.6,hindsight=0.2,colocated=0.2 (default: 90/5/5)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint, with its options."),
     no_tcc: bool = typer.Option(False, "--no-tcc", help="Switch off the temporal cycle-consistency loss."),

@@ -29,7 +29,7 @@ import threading
 import time
 from collections.abc import Callable
 from contextlib import ExitStack, nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -68,7 +68,7 @@ class TrainOptions:
     lr: float | None = None
     mixture: str | None = None  # "robot=0.9,hindsight=0.05,colocated=0.05"
     disable_losses: tuple[str, ...] = ()
-    seed: int = 0
+    seed: int | None = None  # 0 for a new run
     init_vit: Path | None = None
     init_from: Path | None = None  # a trained policy checkpoint to start from (its model and recipe; fresh optimizer)
     precision: str = "auto"  # auto | bf16 | fp32 (``resolve_precision``)
@@ -577,7 +577,10 @@ def train(
     init_vit = None  # where φ started, for the checkpoint's record
     init_from = None  # the policy checkpoint this run started from, for the checkpoint's record
     pretrained_on: set[int] | None = None  # the episode seeds φ was pretrained on, where its file lists them
-    if opts.resume and latest is not None:
+    resuming = opts.resume and latest is not None
+    if not resuming and opts.seed is None:
+        opts = replace(opts, seed=0)
+    if resuming:
         model, saved, saved_space, extra, trainer_state, opt_tensors = load_training_checkpoint(latest, device)
         asked = opts.config.preset if opts.config is not None else opts.preset
         if asked is not None and asked != saved.preset:
@@ -597,8 +600,9 @@ def train(
         if opts.policy is not None and opts.policy != policy:
             raise UserError(f"{latest}: a {policy!r} policy, not {opts.policy!r}; resume with --policy {policy} or leave it out")
         start = int(trainer_state["step"])
-        if trainer_state.get("seed") != opts.seed:
-            raise UserError(f"{latest}: trained with --seed {trainer_state.get('seed')}, not {opts.seed}")
+        if opts.seed is not None and trainer_state.get("seed") != opts.seed:
+            raise UserError(f"{latest}: trained with --seed {trainer_state.get('seed')}, not {opts.seed}; a run resumes with its own seed")
+        opts = replace(opts, seed=trainer_state["seed"])
         optimizer = make_optimizer(model, config.train)
         load_optimizer_state(optimizer, opt_tensors, trainer_state["optimizer"])
         init_vit = extra.get("init_vit")
