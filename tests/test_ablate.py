@@ -79,3 +79,10 @@ def test_evaluation_options_fail_before_any_training(tmp_path, options, message)
     with pytest.raises(UserError, match=message):
         run_ablation(tmp_path / "no-data", ["no-aux"], out=tmp_path / "abl", steps=1, **{"trials": 1, **options})
     assert not (tmp_path / "abl").exists()
+
+
+def test_a_path_without_a_dataset_fails_before_any_variant_starts(tmp_path):
+    console = Console(record=True, width=100)
+    with pytest.raises(UserError, match="not a v2r dataset"):
+        run_ablation(tmp_path / "no-data", ["no-aux"], out=tmp_path / "abl", steps=1, trials=1, console=console)
+    assert console.export_text() == "" and not (tmp_path / "abl").exists()

@@ -61,3 +61,17 @@ def test_rollout_and_eval_refuse_a_device_they_cannot_use(tmp_path):
             result = CliRunner().invoke(app, [*command, *args])
             assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output, result.output
     assert not (tmp_path / "r").exists() and not (tmp_path / "e").exists()
+
+
+def test_eval_refuses_a_path_that_is_no_checkpoint_in_one_line(tmp_path):
+    result = CliRunner().invoke(app, ["eval", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "e")])
+    assert result.exit_code == 2, result.output
+    assert result.output.strip().splitlines() == [f"error: {tmp_path}: not a v2r checkpoint (needs model.safetensors and config.json)"]
+
+
+def test_collect_refuses_bad_options_in_one_line_and_writes_nothing(tmp_path):
+    for args, message in ((["--suite", "nope"], "error: unknown suite 'nope'"), (["--image-size", "4"], "error: --image-size")):
+        result = CliRunner().invoke(app, ["collect", "--out", str(tmp_path / "d"), "--episodes", "2", *args])
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1 and lines[0].startswith(message), result.output
+    assert not (tmp_path / "d").exists()

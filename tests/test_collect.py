@@ -47,8 +47,9 @@ def test_collect_resume_and_interrupt(tmp_path):
     assert len(ds.records) == 2
     # a half-written episode (no episode.json) and a stale temporary directory are cleaned up on resume
     (out / "episodes" / ".tmp-junk-1").mkdir()
-    ran = []
-    collect(out, workers=1, progress=lambda r, d, t: ran.append(r["id"]), **ARGS)
+    ran, totals = [], []
+    collect(out, workers=1, progress=lambda r, d, t: ran.append(r["id"]), on_start=totals.append, **ARGS)
+    assert totals == [2]  # the episodes still to run
     assert sorted(ran + seen) == sorted(j.id for j in plan_jobs(ARGS["suite"], 4, "both", 3))
     ds = load_dataset(out)
     ids = [r["id"] for r in ds.records]

@@ -38,6 +38,7 @@ def run_ablation(
     starts every variant's image encoder from the same pretrained weights; ``state_frames`` sets every variant's k."""
     from v2r.actions import resolve_decoding
     from v2r.checkpoint import read_checkpoint_meta
+    from v2r.data.episodes import load_dataset
     from v2r.eval import plan_trials, run_evaluation
     from v2r.train import TrainOptions, train
 
@@ -48,6 +49,7 @@ def run_ablation(
         raise UserError(f"--evaluators must be ≥ 1, got {evaluators}")
     plan_trials("paper9", list(prompts), trials, 1000 * seed, tasks)  # evaluation's options fail now, not after hours of training
     decoding = resolve_decoding(decoding)
+    load_dataset(data)  # and a path that holds no dataset fails before the first variant's banner
     names = ["full"] + [v for v in variants if v != "full"]
     checkpoints = {}
     for name in names:

@@ -120,22 +120,30 @@ def collect(
     from v2r.collect import collect as run_collect
     from v2r.collect import write_preview
 
-    with Progress(TextColumn("[bold]collect[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TimeRemainingColumn(), TextColumn("{task.fields[last]}"), console=console) as bar:
-        handle = bar.add_task("collect", total=None, last="")
+    bar = Progress(TextColumn("[bold]collect[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   TimeRemainingColumn(), TextColumn("{task.fields[last]}"), console=console)
+    handle = bar.add_task("collect", total=None, last="")
 
-        def on_episode(rec: dict, done: int, total: int) -> None:
-            mark = "[green]ok[/]" if rec.get("success") else ("[yellow]skip[/]" if rec.get("skipped") else "[red]fail[/]")
-            bar.update(handle, completed=done, total=total, last=f"{mark} {rec['task']} ({rec['source']})")
+    def on_start(total: int) -> None:  # the options are good: a bad one is an error line with no bar above it
+        bar.update(handle, total=total)
+        bar.start()
 
-        try:
-            summary = run_collect(out, suite=suite, episodes=episodes, embodiment=embodiment, seed=seed,
-                                  workers=workers, image_size=image_size, perturb=perturb,
-                                  stop_when_done=stop_when_done, retry=retry, progress=on_episode)
-        except KeyboardInterrupt:
+    def on_episode(rec: dict, done: int, total: int) -> None:
+        mark = "[green]ok[/]" if rec.get("success") else ("[yellow]skip[/]" if rec.get("skipped") else "[red]fail[/]")
+        bar.update(handle, completed=done, total=total, last=f"{mark} {rec['task']} ({rec['source']})")
+
+    try:
+        summary = run_collect(out, suite=suite, episodes=episodes, embodiment=embodiment, seed=seed,
+                              workers=workers, image_size=image_size, perturb=perturb,
+                              stop_when_done=stop_when_done, retry=retry, progress=on_episode, on_start=on_start)
+    except KeyboardInterrupt:
+        summary = None
+    finally:
+        if bar.live.is_started:
             bar.stop()
-            err_console.print(f"[yellow]interrupted[/]: {escape(str(out))} is a valid partial dataset; rerun the same command to finish it")
-            raise typer.Exit(code=130)
+    if summary is None:
+        err_console.print(f"[yellow]interrupted[/]: {escape(str(out))} is a valid partial dataset; rerun the same command to finish it")
+        raise typer.Exit(code=130)
 
     table = Table(title=escape(f"{out}  ({suite}, {embodiment})"))
     for col in ("task", "embodiment", "episodes", "failed", "success", "frames", "worker s"):
@@ -437,13 +445,15 @@ def eval_command(
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from v2r.checkpoint import DEFAULT_CHECKPOINT
+    from v2r.checkpoint import DEFAULT_CHECKPOINT, read_checkpoint_meta
     from v2r.errors import UserError
     from v2r.eval import bar_chart, plan_trials, print_tables, run_evaluation, write_report
     from v2r.train import resolve_device
 
     device = str(resolve_device(device, 0))  # before any rollout
     checkpoints = [str(c) for c in (checkpoint or [DEFAULT_CHECKPOINT])]
+    for c in checkpoints:
+        read_checkpoint_meta(c)  # a bad path fails before the progress bar starts
     sources = [s.strip() for s in prompts.split(",") if s.strip()]
     n = len(plan_trials(suite, sources, trials, seed, task))
     json_path = json_out or out / f"eval_{suite}.json"

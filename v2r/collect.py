@@ -200,8 +200,10 @@ def _check_same_run(root: Path, args: dict) -> None:
 
 def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, embodiment: str = "both",
             seed: int = 0, workers: int = 1, image_size: int = 128, perturb: float = 0.0,
-            stop_when_done: bool = False, retry: float = 0.0, progress: Callable[[dict, int, int], None] | None = None) -> dict:
-    """Collect (or resume) a dataset into ``out``. ``progress(record, done, total)`` is called per episode.
+            stop_when_done: bool = False, retry: float = 0.0, progress: Callable[[dict, int, int], None] | None = None,
+            on_start: Callable[[int], None] | None = None) -> dict:
+    """Collect (or resume) a dataset into ``out``. ``on_start(total)`` is called once the options have been checked
+    and the episodes still to run counted, ``progress(record, done, total)`` after each of them.
 
     Returns a summary: per (task, embodiment) counts of written / failed episodes, frames, seconds."""
     root = Path(out)
@@ -230,6 +232,8 @@ def collect(out: str | os.PathLike, suite: str = "paper9", episodes: int = 100, 
     first = [j for j in jobs if j.source != "colocated" and not done_already(j)]
     later = [j for j in jobs if j.source == "colocated" and not done_already(j)]
     total, done = len(first) + len(later), 0
+    if on_start:
+        on_start(total)
     t0 = time.perf_counter()
     new_records: list[dict] = []
 
