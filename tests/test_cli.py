@@ -17,6 +17,12 @@ def test_help_lists_commands_without_heavy_imports():
     assert subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout.strip() == "False"
 
 
+def test_the_simulator_writes_nothing_when_imported():
+    # pybullet's build-time banner would stand above every simulator command's output and one-line errors
+    result = subprocess.run([sys.executable, "-c", "import v2r.sim.env"], capture_output=True, text=True, check=True)
+    assert result.stdout == result.stderr == ""
+
+
 def test_info_json_has_table_iv_keys():
     result = runner.invoke(app, ["info", "--preset", "paper", "--json"])
     assert result.exit_code == 0, result.output
