@@ -452,13 +452,13 @@ def eval_command(
 
     device = str(resolve_device(device, 0))  # before any rollout
     checkpoints = [str(c) for c in (checkpoint or [DEFAULT_CHECKPOINT])]
-    for c in checkpoints:
-        read_checkpoint_meta(c)  # a bad path fails before the progress bar starts
     sources = [s.strip() for s in prompts.split(",") if s.strip()]
     n = len(plan_trials(suite, sources, trials, seed, task))
     json_path = json_out or out / f"eval_{suite}.json"
     if json_path.is_dir() or json_path.suffix == ".png":  # found now, not after every rollout has run
         raise UserError(f"--json {json_path}: the report is a file, and its chart goes beside it as {json_path.with_suffix('.png').name}")
+    for c in checkpoints:
+        read_checkpoint_meta(c)  # a bad path fails before the progress bar starts
     # every finished trial goes here, so that an interrupted eval, rerun, runs only the rest
     progress_file = json_path.with_name(f".{json_path.stem}.progress.jsonl")
     if progress_file.is_file():
