@@ -7,7 +7,7 @@ Prints the median training rate in samples/s over the logged windows (10th–90t
 training steps took (each window's steps × batch / its rate, summed: pauses, restarts and validations are not in
 it, and a machine that slows down midway shows in it where the median hides it), then every
 validation at a multiple of ``--every`` steps and the last one: action CE, position error of the expected bins
-and closedness accuracy.
+and closedness accuracy for Vid2Robot; for BC-Z, which has no bins, its total loss, action loss and gripper loss.
 """
 
 from __future__ import annotations
@@ -54,8 +54,14 @@ def main() -> None:
     print(f"{steps} steps: median {median:.1f} samples/s (p10-p90 {p10:.1f}-{p90:.1f}), {hours}")
     for r in val:
         if r["step"] % args.every == 0 or r is val[-1]:
-            print(f"val@{r['step']}: CE {r['loss_ce']:.3f} pos {r['motion_error/position_mm']:.2f} mm "
-                  f"closedness accuracy {r['accuracy/closedness']:.3f}")
+            print(f"val@{r['step']}: {validation_summary(r)}")
+
+
+def validation_summary(record: dict) -> str:
+    if "loss_ce" in record:  # Vid2Robot
+        return (f"CE {record['loss_ce']:.3f} pos {record['motion_error/position_mm']:.2f} mm "
+                f"closedness accuracy {record['accuracy/closedness']:.3f}")
+    return f"loss {record['loss']:.3f} action {record['loss_action']:.3f} gripper {record['loss_gripper']:.3f}"  # BC-Z
 
 
 if __name__ == "__main__":

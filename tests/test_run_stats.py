@@ -29,6 +29,16 @@ def test_prints_the_median_rate_its_hours_and_the_chosen_validations(tmp_path):
                          "val@40: CE 1.000 pos 10.00 mm closedness accuracy 0.600"]  # 30 is not a multiple of 20
 
 
+def test_a_bcz_run_prints_its_own_losses(tmp_path):
+    run = make_run(tmp_path / "run", [10.0, 20.0])
+    lines = [{"step": 10, "split": "train", "samples_per_s": 10.0},
+             {"step": 20, "split": "val", "loss": 0.5, "loss_action": 0.375, "loss_gripper": 0.25, "action_accuracy": 0.2}]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    out = subprocess.run([sys.executable, str(SCRIPT), run, "--every", "20"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[1:] == ["val@20: loss 0.500 action 0.375 gripper 0.250"]
+
+
 def test_before_the_first_checkpoint_it_prints_the_rate_alone(tmp_path):
     run = make_run(tmp_path / "run", [10.0, 20.0, 30.0])
     (run / "checkpoints" / "last" / "config.json").unlink()
