@@ -8,6 +8,7 @@
         --point 2392:7200 examples/results/dev/data2400_steps7200_state8_*.json \
         --point 4783:14400 examples/results/dev/data4800_steps14400_state8_*.json \
         --point 9556:28800:scratch-9600-28800 examples/results/dev/scratch_seed1data9600_steps28800_expectation_seed*.json \
+        --point 9556:28800:trainseed1 examples/results/dev/scratch_seed1data9600_steps28800_trainseed1_expectation_seed*.json \
         --target 0.6 --png examples/results/data_scaling.png
 
 Each ``--point EPISODES:STEPS[:MODEL]`` names a training run's episodes and steps, then its ``v2r eval``
