@@ -19,14 +19,12 @@ import argparse
 import numpy as np
 import pybullet as p
 import torch
+from rerun import add_arguments, load_policy, trials_of
 
-from v2r.checkpoint import load_checkpoint
-from v2r.data.prompt import prompt_from_frames
-from v2r.eval import make_prompt_video, plan_trials
-from v2r.rollout import prepare_for_inference, run_rollout
+from v2r.rollout import run_rollout
 from v2r.sim.env import Env
 from v2r.sim.robot import FINGER_JOINTS
-from v2r.sim.tasks import CLOSED_MAX, get_task
+from v2r.sim.tasks import CLOSED_MAX
 
 
 class Watched:
@@ -59,39 +57,24 @@ class Watched:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("checkpoint")
-    ap.add_argument("--seed", type=int, nargs="+", default=[8], help="Development seeds, not ones whose tables you report.")
-    ap.add_argument("--trials", type=int, default=3, help="Rollouts per task and prompt source.")
-    ap.add_argument("--prompts", default="robot,human")
-    ap.add_argument("--suite", default="paper9")
-    ap.add_argument("--max-steps", type=int, default=120)
-    ap.add_argument("--decoding", default=None, help="Vid2Robot's decoding (v2r eval --decoding; default: ensemble).")
+    add_arguments(ap)
     args = ap.parse_args()
-    torch.set_num_threads(1)
-    model, config, _, meta = load_checkpoint(args.checkpoint)
-    model = prepare_for_inference(model, decoding=args.decoding)[0]
-    render_size = int(meta.get("data", {}).get("image_size", 128))
-    control_hz = float(meta.get("data", {}).get("control_hz", 5.0))
+    model, render_size, control_hz = load_policy(args)
     rows = []
     print(f"{'task':22s} {'seed':>4s} {'prompt':>9s} {'success':>7s}  opening cm: {'start':>5s} {'least':>5s} {'end':>5s}  "
           f"{'on bar':>6s} {'beside bar, cm':>14s}")
-    for seed in args.seed:
-        for trial in plan_trials(args.suite, args.prompts.split(","), args.trials, seed):
-            spec = get_task(trial.task)
-            if spec.verb != "close":
-                continue
-            prompt = prompt_from_frames(make_prompt_video(trial, render_size), n=config.model.prompt_frames, size=config.model.image_size)
-            with Env(trial.task, trial.scene_seed, render_size, control_hz=control_hz) as env:
-                watched = Watched(model, env, spec.drawer)
-                result = run_rollout(watched, env, [prompt], max_steps=args.max_steps, keep_frames=False)
-                end = env.world.cabinet.q(env.world.client, spec.drawer)
-            beside = float(np.median(watched.offsets)) if watched.offsets else float("nan")
-            row = dict(success=bool(result.evaluation["success"]), start=watched.opening[0], least=min(watched.opening + [end]),
-                       end=end, on_bar=watched.on_bar, beside=beside)
-            rows.append(row)
-            print(f"{trial.task[:22]:22s} {seed:4d} {trial.source + ' ' + str(trial.index):>9s} {str(row['success']):>7s}  "
-                  f"{'':11s} {100 * row['start']:5.1f} {100 * row['least']:5.1f} {100 * end:5.1f}  {str(watched.on_bar):>6s} "
-                  f"{100 * beside:14.1f}", flush=True)
+    for seed, trial, spec, prompt in trials_of(args, "close", model, render_size):
+        with Env(trial.task, trial.scene_seed, render_size, control_hz=control_hz) as env:
+            watched = Watched(model, env, spec.drawer)
+            result = run_rollout(watched, env, [prompt], max_steps=args.max_steps, keep_frames=False)
+            end = env.world.cabinet.q(env.world.client, spec.drawer)
+        beside = float(np.median(watched.offsets)) if watched.offsets else float("nan")
+        row = dict(success=bool(result.evaluation["success"]), start=watched.opening[0], least=min(watched.opening + [end]),
+                   end=end, on_bar=watched.on_bar, beside=beside)
+        rows.append(row)
+        print(f"{trial.task[:22]:22s} {seed:4d} {trial.source + ' ' + str(trial.index):>9s} {str(row['success']):>7s}  "
+              f"{'':11s} {100 * row['start']:5.1f} {100 * row['least']:5.1f} {100 * end:5.1f}  {str(watched.on_bar):>6s} "
+              f"{100 * beside:14.1f}", flush=True)
     if not rows:
         raise SystemExit(f"no close trials in suite {args.suite!r}")
     failed = [r for r in rows if not r["success"]]

@@ -62,6 +62,9 @@ def test_every_benchmark_and_option_the_readme_shows_exists():
             wrong.append(f"benchmarks/{script}")
             continue
         source = path.read_text()  # argparse names each option in a string: "--steps", or "state-frames" for f"--{name}"
+        for sibling in re.findall(r"^from (\w+) import", source, flags=re.M):  # options a sibling module adds
+            if (ROOT / "benchmarks" / f"{sibling}.py").is_file():
+                source += (ROOT / "benchmarks" / f"{sibling}.py").read_text()
         looped = re.findall(r'for \w+ in \(([^)]*)\):\s*\n\s*\w+\.add_argument\(f"--\{', source)
         known = set(re.findall(r'"(--[\w-]+)"', source)) | {f"--{n}" for names in looped for n in re.findall(r'"([\w-]+)"', names)}
         wrong += [f"benchmarks/{script} {o}" for o in options if o not in known | {"--help"}]

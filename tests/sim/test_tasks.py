@@ -53,3 +53,21 @@ def test_all_objects_scene_and_seeded_layout():
         assert len(a.world.objects) >= 5
         for name in a.world.objects:
             np.testing.assert_array_equal(a.world.pose(name)[0], b.world.pose(name)[0])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_robot_camera_tells_a_lying_cans_top_from_its_bottom(seed):
+    """Laid on its side, the can must turn one way or the other to stand up. Swapping its two ends (a half turn
+    about the vertical) must change what the camera sees at the policy's 64 px, or the way to turn is a coin
+    flip no policy can see: in scenes 0 to 3 the can before version 3 changed 2 to 5 pixels, this one 16 to 21."""
+    import pybullet as p
+
+    from v2r.sim.transforms import quat_mul
+
+    with Env("place coke can upright", seed, 64) as env:
+        before = env.observe().astype(int)
+        pos, q = env.world.pose("coke can")
+        p.resetBasePositionAndOrientation(env.world.objects["coke can"], pos, quat_mul(np.array([0, 0, 1.0, 0]), q),
+                                          physicsClientId=env.world.client)
+        changed = int((np.abs(env.observe().astype(int) - before).max(-1) > 60).sum())
+    assert changed >= 10, f"{changed} pixels changed"

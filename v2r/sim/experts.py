@@ -12,7 +12,8 @@ episode's initial simulator state) but move differently:
 Everything is drawn from the episode seed, so an episode is reproducible bit for bit. What varies between
 episodes of one scene is jitter, never a coin flip between opposite ways of doing the task (tip the bottle left
 or right, push beside the handle on this side or that): such a flip is not in the scene, and the mean of the two,
-which a policy learning the demonstrations' mean would take, does neither.
+which a policy learning the demonstrations' mean would take, does neither. Nor is it hidden from the camera:
+which way a can lying on its side must turn to stand up shows in how its two ends look (``v2r.sim.objects``).
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from v2r.sim.world import COUNTER_REGION
 
 # The demonstrations' version: raised whenever a change alters the episodes a seed gives, so that `v2r collect`
 # refuses to extend a dataset with episodes of another version. 2: no hidden coin flips (module docstring).
-VERSION = 2
+# 3: the coke can's top looks unlike its bottom (its episodes' frames change; the motions do not).
+VERSION = 3
 
 OPEN, CLOSED = 0.0, 1.0
 MAX_STEPS_PER_WAYPOINT = 25

@@ -57,9 +57,12 @@ SILVER = (0.75, 0.75, 0.78, 1)
 BLACK = (0.08, 0.08, 0.08, 1)
 
 OBJECTS: dict[str, ObjectSpec] = {o.name: o for o in [
+    # Its top is told from its bottom from the side (the white band and the silver neck at the top end): laid on
+    # its side, which way it must turn to stand up is otherwise a coin flip no camera sees (version 3).
     ObjectSpec("coke can", (
         _cyl(0.033, 0.12, (0.85, 0.04, 0.04, 1)),
-        _cyl(0.0335, 0.025, WHITE, z=0.0, collide=False),
+        _cyl(0.0335, 0.025, WHITE, z=0.033, collide=False),
+        _cyl(0.0335, 0.014, SILVER, z=0.053, collide=False),
         _cyl(0.028, 0.004, SILVER, z=0.06, collide=False),
     ), half_height=0.06, radius=0.04, grip_width=0.066, round=True),
     ObjectSpec("water bottle", (
