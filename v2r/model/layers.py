@@ -22,7 +22,9 @@ def images_from_frames(frames: torch.Tensor, size: int, dtype: torch.dtype = tor
     product of the leading dimensions."""
     if frames.shape[-3:] != (size, size, 3):
         raise ValueError(f"frames must be (..., {size}, {size}, 3) RGB, got {tuple(frames.shape)}")
-    x = rearrange(frames.reshape(-1, size, size, 3), "b h w c -> b c h w").float()
+    # contiguous: the permuted (channels-last) layout would carry through the conv stem, where torch 2.13's CPU
+    # GroupNorm in bf16 runs ~12x slower on it; `benchmarks/train_step.py` gains 1.11x in bf16 for the whole step
+    x = rearrange(frames.reshape(-1, size, size, 3), "b h w c -> b c h w").contiguous().float()
     return ((x / 255.0 - PIXEL_MEAN) / PIXEL_STD).to(dtype)
 
 
