@@ -22,9 +22,14 @@ def images_from_frames(frames: torch.Tensor, size: int, dtype: torch.dtype = tor
     product of the leading dimensions."""
     if frames.shape[-3:] != (size, size, 3):
         raise ValueError(f"frames must be (..., {size}, {size}, 3) RGB, got {tuple(frames.shape)}")
-    # contiguous: the permuted (channels-last) layout would carry through the conv stem, where torch 2.13's CPU
-    # GroupNorm in bf16 runs ~12x slower on it; `benchmarks/train_step.py` gains 1.11x in bf16 for the whole step
-    x = rearrange(frames.reshape(-1, size, size, 3), "b h w c -> b c h w").contiguous().float()
+    x = rearrange(frames.reshape(-1, size, size, 3), "b h w c -> b c h w")
+    if torch.is_grad_enabled():
+        # The permuted (channels-last) layout carries through the conv stem, where torch 2.13's CPU GroupNorm
+        # backward in bf16 is ~12x slower on it than on a contiguous one: training copies (the whole tiny step
+        # 1.11x in bf16, README *Speed*). Without gradients the channels-last forward is the faster one, and the
+        # rollouts stay those of the layout the shipped tables were measured with.
+        x = x.contiguous()
+    x = x.float()
     return ((x / 255.0 - PIXEL_MEAN) / PIXEL_STD).to(dtype)
 
 
