@@ -286,3 +286,17 @@ def test_terminate_weight_weighs_the_terminate_mode_target_in_the_average():
     nll = l1 * (others + 1) - others * l0  # the terminate target's own cross-entropy
     assert not torch.isclose(l0, l1) and nll > 0.1
     assert torch.isclose(l3, (others * l0 + 3 * nll) / (others + 3), rtol=1e-4)
+
+
+def test_frames_reach_the_conv_stem_contiguous_in_training_and_as_permuted_in_rollouts():
+    """Training takes the contiguous layout (torch's CPU GroupNorm backward is slow on channels-last), rollouts
+    the permuted one; the values are the same."""
+    from v2r.model.layers import images_from_frames
+
+    frames = torch.randint(0, 256, (2, 3, 8, 8, 3), dtype=torch.uint8)
+    training = images_from_frames(frames, 8)
+    with torch.no_grad():
+        rollout = images_from_frames(frames, 8)
+    assert training.shape == rollout.shape == (6, 3, 8, 8)
+    assert training.is_contiguous() and not rollout.is_contiguous()
+    assert torch.equal(training, rollout) and training.min() >= -1 and training.max() <= 1
