@@ -19,29 +19,24 @@ import argparse
 import numpy as np
 import pybullet as p
 import torch
-from rerun import add_arguments, load_policy, trials_of
+import rerun
 
-from v2r.rollout import run_rollout
 from v2r.sim.env import Env
 from v2r.sim.robot import FINGER_JOINTS
-from v2r.sim.tasks import CLOSED_MAX
+from v2r.sim.tasks import CLOSED_MAX, TaskSpec
 
 
-class Watched:
-    """A policy, for ``run_rollout``, that records the drawer's opening and the arm's contacts before each step."""
+class Watched(rerun.Watched):
+    """The drawer's opening and the fingers' contacts with the cabinet before each step; the opening at the end."""
 
-    can_terminate = True
-
-    def __init__(self, model: torch.nn.Module, env: Env, drawer: str):
-        self.model, self.env, self.drawer, self.config = model, env, drawer, model.config
+    def __init__(self, model: torch.nn.Module, env: Env, spec: TaskSpec):
+        super().__init__(model, env)
+        self.drawer = spec.drawer
         self.opening: list[float] = []
         self.on_bar = False  # a finger touched the handle bar
         self.offsets: list[float] = []  # gripper y beside the bar's centre while a finger touches the drawer or its bar
 
-    def start_episode(self, prompt: torch.Tensor):
-        return self.model.start_episode(prompt)
-
-    def act(self, episode, frame: torch.Tensor) -> dict:
+    def observe(self) -> None:
         w = self.env.world
         link = w.cabinet.links[self.drawer]
         self.opening.append(w.cabinet.q(w.client, self.drawer))
@@ -52,31 +47,27 @@ class Watched:
         if touched & {link, link + 1}:
             self.on_bar |= link + 1 in touched
             self.offsets.append(float(self.env.proprio()[1] - w.cabinet.handle_pos(w.client, self.drawer)[1]))
-        return self.model.act(episode, frame)
+
+    def at_end(self) -> None:
+        self.end = self.env.world.cabinet.q(self.env.world.client, self.drawer)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    add_arguments(ap)
+    rerun.add_arguments(ap)
     args = ap.parse_args()
-    model, render_size, control_hz = load_policy(args)
     rows = []
     print(f"{'task':22s} {'seed':>4s} {'prompt':>9s} {'success':>7s}  opening cm: {'start':>5s} {'least':>5s} {'end':>5s}  "
           f"{'on bar':>6s} {'beside bar, cm':>14s}")
-    for seed, trial, spec, prompt in trials_of(args, "close", model, render_size):
-        with Env(trial.task, trial.scene_seed, render_size, control_hz=control_hz) as env:
-            watched = Watched(model, env, spec.drawer)
-            result = run_rollout(watched, env, [prompt], max_steps=args.max_steps, keep_frames=False)
-            end = env.world.cabinet.q(env.world.client, spec.drawer)
+    for seed, trial, watched, success in rerun.watched_rollouts(args, "close", Watched):
+        end = watched.end
         beside = float(np.median(watched.offsets)) if watched.offsets else float("nan")
-        row = dict(success=bool(result.evaluation["success"]), start=watched.opening[0], least=min(watched.opening + [end]),
+        row = dict(success=success, start=watched.opening[0], least=min(watched.opening + [end]),
                    end=end, on_bar=watched.on_bar, beside=beside)
         rows.append(row)
         print(f"{trial.task[:22]:22s} {seed:4d} {trial.source + ' ' + str(trial.index):>9s} {str(row['success']):>7s}  "
               f"{'':11s} {100 * row['start']:5.1f} {100 * row['least']:5.1f} {100 * end:5.1f}  {str(watched.on_bar):>6s} "
               f"{100 * beside:14.1f}", flush=True)
-    if not rows:
-        raise SystemExit(f"no close trials in suite {args.suite!r}")
     failed = [r for r in rows if not r["success"]]
     shut = [r for r in failed if r["least"] <= CLOSED_MAX]
     beside = [abs(r["beside"]) for r in rows if np.isfinite(r["beside"])]

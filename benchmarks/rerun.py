@@ -1,10 +1,11 @@
 """What the benchmarks that rerun ``v2r eval``'s trials of one kind of task share: their options, the policy as
-``v2r eval`` runs it, and those trials with their prompts (the same scenes, prompts and rollouts as the eval's)."""
+``v2r eval`` runs it, and those trials' rollouts (the same scenes, prompts and rollouts as the eval's) under a
+policy that watches the world as it acts."""
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import torch
@@ -12,7 +13,8 @@ import torch
 from v2r.checkpoint import load_checkpoint
 from v2r.data.prompt import prompt_from_frames
 from v2r.eval import Trial, make_prompt_video, plan_trials
-from v2r.rollout import prepare_for_inference
+from v2r.rollout import prepare_for_inference, run_rollout
+from v2r.sim.env import Env
 from v2r.sim.tasks import TaskSpec, get_task
 
 
@@ -45,3 +47,43 @@ def trials_of(args: argparse.Namespace, verb: str, model: torch.nn.Module,
             if spec.verb == verb:
                 video = make_prompt_video(trial, render_size)
                 yield seed, trial, spec, prompt_from_frames(video, n=config.model.prompt_frames, size=config.model.image_size)
+
+
+class Watched:
+    """A policy, for ``run_rollout``, that records something of the world (``observe``) before each of the model's
+    steps, and once more after the last (``at_end``)."""
+
+    can_terminate = True
+
+    def __init__(self, model: torch.nn.Module, env: Env):
+        self.model, self.env, self.config = model, env, model.config
+
+    def start_episode(self, prompt: torch.Tensor):
+        return self.model.start_episode(prompt)
+
+    def act(self, episode, frame: torch.Tensor) -> dict:
+        self.observe()
+        return self.model.act(episode, frame)
+
+    def observe(self) -> None:
+        raise NotImplementedError
+
+    def at_end(self) -> None:
+        raise NotImplementedError
+
+
+def watched_rollouts(args: argparse.Namespace, verb: str,
+                     watch: Callable[[torch.nn.Module, Env, TaskSpec], Watched]) -> Iterator[tuple[int, Trial, Watched, bool]]:
+    """(seed, trial, what was watched, success) for the rollout of every trial of ``verb``, in the eval's order;
+    exits with a one-line error when the suite has none."""
+    model, render_size, control_hz = load_policy(args)
+    found = False
+    for seed, trial, spec, prompt in trials_of(args, verb, model, render_size):
+        found = True
+        with Env(trial.task, trial.scene_seed, render_size, control_hz=control_hz) as env:
+            watched = watch(model, env, spec)
+            result = run_rollout(watched, env, [prompt], max_steps=args.max_steps, keep_frames=False)
+            watched.at_end()
+        yield seed, trial, watched, bool(result.evaluation["success"])
+    if not found:
+        raise SystemExit(f"no {verb} trials in suite {args.suite!r}")

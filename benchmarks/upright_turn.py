@@ -19,10 +19,10 @@ import argparse
 import numpy as np
 import pybullet as p
 import torch
-from rerun import add_arguments, load_policy, trials_of
+import rerun
 
-from v2r.rollout import run_rollout
 from v2r.sim.env import Env
+from v2r.sim.tasks import TaskSpec
 from v2r.sim.transforms import tilt
 
 TURNED = 45.0  # degrees from lying (90°): more than half way to upright, or onto the object's top
@@ -37,46 +37,42 @@ def way_turned(tilt_deg: float) -> str:
     return "neither"
 
 
-class Watched:
-    """A policy, for ``run_rollout``, that records whether the target is held, its tilt and its lowest point."""
+class Watched(rerun.Watched):
+    """Whether the target is held, its tilt and its lowest point, before each step; its tilt at the end."""
 
-    can_terminate = True
-
-    def __init__(self, model: torch.nn.Module, env: Env, target: str):
-        self.model, self.env, self.target, self.config = model, env, target, model.config
+    def __init__(self, model: torch.nn.Module, env: Env, spec: TaskSpec):
+        super().__init__(model, env)
+        self.target = spec.target
         self.held: list[bool] = []
         self.tilt: list[float] = []
         self.bottom: list[float] = []
 
-    def start_episode(self, prompt: torch.Tensor):
-        return self.model.start_episode(prompt)
+    def tilt_now(self) -> float:
+        return float(np.rad2deg(tilt(self.env.world.pose(self.target)[1])))
 
-    def act(self, episode, frame: torch.Tensor) -> dict:
+    def observe(self) -> None:
         w = self.env.world
         body = w.objects[self.target]
-        _, orn = w.pose(self.target)
         self.held.append(self.env.agent.held() == (body, -1))
-        self.tilt.append(float(np.rad2deg(tilt(orn))))
+        self.tilt.append(self.tilt_now())
         self.bottom.append(float(p.getAABB(body, -1, physicsClientId=w.client)[0][2]))
-        return self.model.act(episode, frame)
+
+    def at_end(self) -> None:
+        self.end = self.tilt_now()
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    add_arguments(ap, suite_help="paper9 (the coke can) or transfer (the water bottle)")
+    rerun.add_arguments(ap, suite_help="paper9 (the coke can) or transfer (the water bottle)")
     args = ap.parse_args()
-    model, render_size, control_hz = load_policy(args)
     rows = []
     print(f"{'task':24s} {'seed':>4s} {'prompt':>9s} {'success':>7s} {'grasped at':>10s}  "
           f"last held: {'tilt':>4s} {'low, cm':>7s} {'turned':>7s}  {'end tilt':>8s}")
-    for seed, trial, spec, prompt in trials_of(args, "place upright", model, render_size):
-        with Env(trial.task, trial.scene_seed, render_size, control_hz=control_hz) as env:
-            watched = Watched(model, env, spec.target)
-            result = run_rollout(watched, env, [prompt], max_steps=args.max_steps, keep_frames=False)
-            end = float(np.rad2deg(tilt(env.world.pose(spec.target)[1])))
+    for seed, trial, watched, success in rerun.watched_rollouts(args, "place upright", Watched):
+        end = watched.end
         held = [i for i, h in enumerate(watched.held) if h]
         last = held[-1] if held else None
-        row = dict(success=bool(result.evaluation["success"]), grasped=bool(held),
+        row = dict(success=success, grasped=bool(held),
                    turned=way_turned(watched.tilt[last]) if held else None, end=end)
         rows.append(row)
         at = f"{held[0]:10d}" if held else f"{'-':>10s}"
@@ -84,8 +80,6 @@ def main() -> None:
                 else f"{'-':>4s} {'-':>7s} {'-':>7s}")
         print(f"{trial.task[:24]:24s} {seed:4d} {trial.source + ' ' + str(trial.index):>9s} {str(row['success']):>7s} {at}  "
               f"{'':11s}{when}  {end:8.0f}", flush=True)
-    if not rows:
-        raise SystemExit(f"no place upright trials in suite {args.suite!r}")
     grasped = [r for r in rows if r["grasped"]]
     count = {d: sum(r["turned"] == d for r in grasped) for d in ("up", "over", "neither")}
     print(f"\n{args.checkpoint}, seed {', '.join(map(str, args.seed))}: {len(rows)} rollouts, {len(grasped)} grasped, "

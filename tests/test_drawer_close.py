@@ -34,7 +34,7 @@ class ExpertPolicy:
 def test_the_expert_shuts_the_drawer_beside_its_bar_and_leaves_it_shut(bench):
     with Env("close middle drawer", 3, image_size=32) as env:
         start = env.world.cabinet.q(env.world.client, "middle")
-        watched = bench.Watched(ExpertPolicy(env), env, "middle")
+        watched = bench.Watched(ExpertPolicy(env), env, env.spec)
         result = run_rollout(watched, env, [np.zeros((1, 32, 32, 3), np.uint8)], max_steps=80, keep_frames=False)
         end = env.world.cabinet.q(env.world.client, "middle")
     assert result.evaluation["success"] and watched.opening[0] == pytest.approx(start) and start > 0.1
