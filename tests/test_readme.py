@@ -62,7 +62,7 @@ def test_every_benchmark_and_option_the_readme_shows_exists():
             wrong.append(f"benchmarks/{script}")
             continue
         source = path.read_text()  # argparse names each option in a string: "--steps", or "state-frames" for f"--{name}"
-        for sibling in re.findall(r"^from (\w+) import", source, flags=re.M):  # options a sibling module adds
+        for sibling in re.findall(r"^(?:from|import) (\w+)", source, flags=re.M):  # options a sibling module adds
             if (ROOT / "benchmarks" / f"{sibling}.py").is_file():
                 source += (ROOT / "benchmarks" / f"{sibling}.py").read_text()
         looped = re.findall(r'for \w+ in \(([^)]*)\):\s*\n\s*\w+\.add_argument\(f"--\{', source)
