@@ -1,6 +1,6 @@
 """Forward+backward throughput of Vid2Robot: `tiny` and one `paper` step, fp32 vs bf16 autocast.
 
-    python benchmarks/train_step.py [--tiny-pairs 16] [--samples 4] [--repeats 3] [--compile]
+    python benchmarks/train_step.py [--tiny-pairs 16] [--samples 4] [--state-frames 8] [--repeats 3] [--compile]
 
 Prints samples/s (a sample = one state window with its targets) for each preset and precision, and the
 bf16/fp32 ratio, all measured in this one run. ``--compile`` adds fp32 under ``torch.compile`` (its first step,
@@ -10,6 +10,7 @@ the compilation, is left out of the timing and printed on its own).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from contextlib import nullcontext
@@ -44,6 +45,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tiny-pairs", type=int, default=16)
     p.add_argument("--samples", type=int, default=4, help="state samples per pair (tiny)")
+    p.add_argument("--state-frames", type=int, default=None, help="robot frames per sample, k (tiny; default: the preset's)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--skip-paper", action="store_true")
     p.add_argument("--compile", action="store_true", help="also time fp32 under torch.compile")
@@ -55,6 +57,8 @@ def main() -> None:
     print(f"{'preset':8} {'batch':>12} {'fp32 samples/s':>15} {'bf16 samples/s':>15} {'bf16/fp32':>10}")
     for preset, pairs, samples, repeats in rows:
         config = get_preset(preset)
+        if preset == "tiny" and args.state_frames:
+            config = dataclasses.replace(config, model=dataclasses.replace(config.model, state_frames=args.state_frames))
         torch.manual_seed(0)
         model = Vid2Robot(config, ActionSpace()).train()
         batch = synthetic_batch(config, pairs=pairs, samples=samples)

@@ -300,3 +300,32 @@ def test_frames_reach_the_conv_stem_contiguous_in_training_and_as_permuted_in_ro
     assert training.shape == rollout.shape == (6, 3, 8, 8)
     assert training.is_contiguous() and not rollout.is_contiguous()
     assert torch.equal(training, rollout) and training.min() >= -1 and training.max() <= 1
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_bf16_training_attention_matches_the_fused_kernel(masked):
+    """Training in bf16 writes attention out (torch's fused CPU kernels are slow there); its values and gradients
+    are the fused fp32 kernel's up to bf16 rounding, with the padded keys left out."""
+    import torch.nn.functional as F
+
+    from v2r.model.layers import attend
+
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(3, 2, 5, 8, generator=g)
+    k, v = (torch.randn(3, 2, 7, 8, generator=g) for _ in range(2))
+    pad = torch.tensor([[False] * 7, [False] * 4 + [True] * 3, [True] + [False] * 6]) if masked else None
+    out = torch.randn(3, 2, 5, 8, generator=g)
+
+    def grads(fn, dtype):
+        leaves = [t.clone().requires_grad_() for t in (q, k, v)]
+        y = fn(*(t.to(dtype) for t in leaves))
+        (y.float() * out).sum().backward()
+        return [y.float()] + [t.grad for t in leaves]
+
+    mask = None if pad is None else ~pad[:, None, None, :]
+    fused = grads(lambda *t: F.scaled_dot_product_attention(*t, attn_mask=mask), torch.float32)
+    written = grads(lambda *t: attend(*t, key_padding_mask=pad), torch.bfloat16)
+    for a, b in zip(fused, written):
+        assert torch.allclose(a, b, atol=0.05, rtol=0.05), (a - b).abs().max()
+    if masked:  # a padded key gets no gradient
+        assert written[2][1, :, 4:].abs().max() == 0 and written[3][2, :, 0].abs().max() == 0

@@ -10,7 +10,6 @@ import torch
 import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
-from torch.nn.attention import SDPBackend, sdpa_kernel
 
 
 # Pixel normalisation of the common ImageNet-21k ViT-B/16 checkpoints (values in [-1, 1]); BC-Z uses it too.
@@ -67,15 +66,20 @@ class Mlp(nn.Module):
 def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, key_padding_mask: torch.Tensor | None = None) -> torch.Tensor:
     """Scaled dot-product attention; ``key_padding_mask`` (B, Lk) is True where a key is to be ignored.
 
-    Training in bf16 on CPU goes through PyTorch's math kernel: torch 2.13's bf16 flash-attention *backward* for
-    CPU is ~3× slower than fp32 (0.20 s vs 0.07 s forward + backward for a (512, 4, 65, 32) attention). Without
-    gradients the flash kernel is the faster one (paper preset, cached control step in bf16: 10.7 Hz with it,
-    7.5 Hz with the math kernel), so inference keeps it.
+    Training in bf16 on CPU writes attention out as two matrix products around a softmax: torch 2.13's fused
+    kernels are slow there. Its bf16 flash-attention *backward* is ~3× slower than fp32 (0.20 s vs 0.07 s forward
+    + backward for a (512, 4, 65, 32) attention), and with its math kernel the whole tiny training step was about
+    1.3× slower than with these three ops (README *Speed*). A query whose keys are all masked averages them all
+    (the fused kernels give it zeros); only an instruction without a word would be. Without gradients the flash
+    kernel is the faster one (paper preset, cached control step in bf16: 10.7 Hz with it, 7.5 Hz with the math
+    kernel), so inference keeps it, as does fp32 training, where the written-out form is no faster.
     """
-    mask = None if key_padding_mask is None else ~key_padding_mask[:, None, None, :]
     if q.device.type == "cpu" and q.dtype == torch.bfloat16 and torch.is_grad_enabled():
-        with sdpa_kernel(SDPBackend.MATH):
-            return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        scores = (q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2)
+        if key_padding_mask is not None:
+            scores = scores.masked_fill(key_padding_mask[:, None, None, :], torch.finfo(scores.dtype).min)
+        return scores.softmax(-1) @ v
+    mask = None if key_padding_mask is None else ~key_padding_mask[:, None, None, :]
     return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
 
 
