@@ -2,11 +2,11 @@
 
     python benchmarks/oracle_terminate.py checkpoints/vid2robot-tiny --seed 8 --trials 3
 
-Runs the paper9 trials of ``v2r eval --seed SEED --prompts PROMPTS`` with the policy's terminate checked by the
-simulator. Before each step the task's third milestone (placed, laid down, lifted, shut, ...) is judged on the
-current state, as it is when a policy terminates. A terminate the policy says while that milestone is not met is
-not carried out: the arm holds still for the step, keeping its gripper, and the policy looks again. Three
-successes per scene come out of that one run, all exact:
+Runs the trials of ``v2r eval --suite SUITE --seed SEED --prompts PROMPTS`` (paper9 by default) with the
+policy's terminate checked by the simulator. Before each step the task's third milestone (placed, laid down,
+lifted, shut, ...) is judged on the current state, as it is when a policy terminates. A terminate the policy
+says while that milestone is not met is not carried out: the arm holds still for the step, keeping its gripper,
+and the policy looks again. Three successes per scene come out of that one run, all exact:
 
 - *own*: the task was done when the policy first said terminate. Up to that step the run is the policy's own
   (same scene, prompt, policy and physics), so this is what ``v2r eval`` reports for it on the scene;
@@ -26,13 +26,11 @@ import argparse
 from collections import defaultdict
 
 import numpy as np
+import rerun
 import torch
 
 from v2r.actions import Mode, make_action
-from v2r.checkpoint import load_checkpoint
-from v2r.data.prompt import prompt_from_frames
-from v2r.eval import make_prompt_video, plan_trials
-from v2r.rollout import prepare_for_inference, run_rollout
+from v2r.rollout import run_rollout
 from v2r.sim.env import Env
 
 
@@ -41,24 +39,20 @@ def progress_now(env: Env) -> int:
     return min(env.evaluate()["progress"], 3)
 
 
-class HeldTerminate:
+class HeldTerminate(rerun.Wrapped):
     """A Vid2Robot policy, for ``run_rollout``, whose terminate is carried out only once the task is done.
 
     Records, per step, whether the policy said terminate and the progress before the step."""
 
-    can_terminate = True
-
     def __init__(self, model: torch.nn.Module, env: Env):
-        self.model, self.env, self.config = model, env, model.config
+        super().__init__(model)
+        self.env = env
         self.closedness = 0.0  # the gripper command in force, kept while a terminate is held back
         self.said: list[bool] = []
         self.progress: list[int] = []
 
-    def start_episode(self, prompt: torch.Tensor):
-        return self.model.start_episode(prompt)
-
     def act(self, episode, frame: torch.Tensor) -> dict:
-        out = self.model.act(episode, frame)
+        out = super().act(episode, frame)
         said, progress = int(out["actions"][0, 0]) == Mode.TERMINATE, progress_now(self.env)
         self.said.append(said)
         self.progress.append(progress)
@@ -81,44 +75,32 @@ class HeldTerminate:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("checkpoint")
-    ap.add_argument("--seed", type=int, nargs="+", default=[8], help="Development seeds, not ones whose tables you report.")
-    ap.add_argument("--trials", type=int, default=3, help="Rollouts per task and prompt source.")
-    ap.add_argument("--prompts", default="robot,human")
-    ap.add_argument("--max-steps", type=int, default=120)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--decoding", default=None, help="Vid2Robot's decoding (v2r eval --decoding; default: ensemble).")
+    rerun.add_arguments(ap)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    model, config, _, meta = load_checkpoint(args.checkpoint)
+    model, render_size, control_hz = rerun.load_policy(args)
     if not getattr(model, "can_terminate", True):
         raise SystemExit(f"{args.checkpoint}: this policy has no terminate action, so there is nothing to replace")
-    model = prepare_for_inference(model, decoding=args.decoding)[0]
-    render_size = int(meta.get("data", {}).get("image_size", 128))
-    control_hz = float(meta.get("data", {}).get("control_hz", 5.0))
     # per task: rollouts; own reached, grasped, success; held reached, grasped, success; oracle success
     counts: dict[str, np.ndarray] = defaultdict(lambda: np.zeros(8, int))
-    for seed in args.seed:
-        for trial in plan_trials("paper9", args.prompts.split(","), args.trials, seed):
-            video = make_prompt_video(trial, render_size)
-            prompt = prompt_from_frames(video, n=config.model.prompt_frames, size=config.model.image_size)
-            with Env(trial.task, trial.scene_seed, render_size, control_hz=control_hz) as env:
-                policy = HeldTerminate(model, env)
-                result = run_rollout(policy, env, [prompt], max_steps=args.max_steps, keep_frames=False)
-            held = int(result.evaluation["progress"])
-            own = policy.own_progress(held)
-            oracle = max(policy.progress) == 3
-            counts[trial.task] += [1, own >= 1, own >= 2, own == 4, held >= 1, held >= 2, held == 4, oracle]
-            print(f"{trial.task} (seed {seed}, {trial.source} {trial.index}): milestones own {own}, held {held}, "
-                  f"oracle {'success' if oracle else 'failure'}; {result.steps} steps", flush=True)
+    for seed, trial, _, prompt in rerun.trials_of(args, None, model, render_size):
+        with Env(trial.task, trial.scene_seed, render_size, control_hz=control_hz) as env:
+            policy = HeldTerminate(model, env)
+            result = run_rollout(policy, env, [prompt], max_steps=args.max_steps, keep_frames=False)
+        held = int(result.evaluation["progress"])
+        own = policy.own_progress(held)
+        oracle = max(policy.progress) == 3
+        counts[trial.task] += [1, own >= 1, own >= 2, own == 4, held >= 1, held >= 2, held == 4, oracle]
+        print(f"{trial.task} (seed {seed}, {trial.source} {trial.index}): milestones own {own}, held {held}, "
+              f"oracle {'success' if oracle else 'failure'}; {result.steps} steps", flush=True)
     seeds = ", ".join(map(str, args.seed))
-    print(f"\n{args.checkpoint}, seed {seeds}, prompts {args.prompts}, {args.trials} trials, {model.decoding} decoding; reached / grasped / success")
+    print(f"\n{args.checkpoint}, suite {args.suite}, seed {seeds}, prompts {args.prompts}, {args.trials} trials, {model.decoding} decoding; reached / grasped / success")
     print(f"{'task':54s} {'rollouts':>8s} {'own':>12s} {'held':>12s} {'oracle':>6s}")
     total = sum(counts.values())
     for task, c in sorted(counts.items()) + [("all", total)]:
         print(f"{task:54s} {c[0]:8d} {' / '.join(map(str, c[1:4])):>12s} {' / '.join(map(str, c[4:7])):>12s} {c[7]:6d}")
     n = total[0]
     print(f"success: own {total[3] / n:.1%}, held {total[6] / n:.1%}, oracle {total[7] / n:.1%}")
+
 
 if __name__ == "__main__":
     main()
