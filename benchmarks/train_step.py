@@ -3,8 +3,8 @@
     python benchmarks/train_step.py [--tiny-pairs 16] [--samples 4] [--state-frames 8] [--repeats 3] [--compile]
 
 Prints samples/s (a sample = one state window with its targets) for each preset and precision, and the
-bf16/fp32 ratio, all measured in this one run. ``--compile`` adds fp32 under ``torch.compile`` (its first step,
-the compilation, is left out of the timing and printed on its own).
+bf16/fp32 ratio, all measured in this one run. ``--compile`` adds both precisions under ``torch.compile`` (the
+first step of each, the compilation, is left out of the timing; the time it all took is printed).
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def main() -> None:
     p.add_argument("--state-frames", type=int, default=None, help="robot frames per sample, k (tiny; default: the preset's)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--skip-paper", action="store_true")
-    p.add_argument("--compile", action="store_true", help="also time fp32 under torch.compile")
+    p.add_argument("--compile", action="store_true", help="also time both precisions under torch.compile")
     args = p.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     rows = [("tiny", args.tiny_pairs, args.samples, args.repeats)]
@@ -68,9 +68,10 @@ def main() -> None:
         if args.compile:
             start = time.perf_counter()
             compiled = torch.compile(model)
-            rate = samples_per_second(compiled, batch, "fp32", repeats)
-            print(f"{preset:8} torch.compile fp32 {rate:.2f} samples/s, {rate / fp32:.2f}x eager fp32 "
-                  f"(compiling and timing took {time.perf_counter() - start:.0f} s)", flush=True)
+            for precision, eager in (("fp32", fp32), ("bf16", bf16)):
+                rate = samples_per_second(compiled, batch, precision, repeats)
+                print(f"{preset:8} torch.compile {precision} {rate:.2f} samples/s, {rate / eager:.2f}x eager {precision} "
+                      f"(compiling and timing took {time.perf_counter() - start:.0f} s so far)", flush=True)
 
 
 if __name__ == "__main__":
