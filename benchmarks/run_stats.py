@@ -5,8 +5,9 @@
 
 Prints the median training rate in samples/s over the logged windows (10th–90th percentile) and the hours the
 training steps took (each window's steps × batch / its rate, summed: pauses, restarts and validations are not in
-it, and a machine that slows down midway shows in it where the median hides it), then every
-validation at a multiple of ``--every`` steps and the last one: action CE, position error of the expected bins
+it, and a machine that slows down midway shows in it where the median hides it); for a run not yet at its last
+step, the hours its remaining steps take at the median rate of its newest 100 windows; then every validation at
+a multiple of ``--every`` steps and the last one: action CE, position error of the expected bins
 and closedness accuracy for Vid2Robot; for BC-Z, which has no bins, its total loss, action loss and gripper loss.
 """
 
@@ -27,10 +28,10 @@ def read_metrics(run: Path) -> tuple[list[dict], list[dict]]:
     return [r for r in records if r["split"] == "train"], [r for r in records if r["split"] == "val"]
 
 
-def batch_size(run: Path) -> int | None:
-    """From the newest checkpoint's config (the run's own, resumed or not); None before the first checkpoint."""
+def train_config(run: Path) -> dict:
+    """The newest checkpoint's training options (the run's own, resumed or not); empty before the first checkpoint."""
     path = run / "checkpoints" / "last" / "config.json"
-    return int(json.loads(path.read_text())["config"]["train"]["batch_size"]) if path.is_file() else None
+    return json.loads(path.read_text())["config"]["train"] if path.is_file() else {}
 
 
 def main() -> None:
@@ -44,7 +45,8 @@ def main() -> None:
         raise SystemExit(f"{args.run}: no training step logged yet")
     rates = np.array([r["samples_per_s"] for r in train])
     median, p10, p90 = np.median(rates), np.percentile(rates, 10), np.percentile(rates, 90)
-    steps, batch = train[-1]["step"], batch_size(args.run)
+    options = train_config(args.run)
+    steps, batch, total = train[-1]["step"], options.get("batch_size"), options.get("steps")
     if batch:
         ends = [r["step"] for r in train]
         seconds = sum((end - start) * batch / r["samples_per_s"] for start, end, r in zip([0] + ends, ends, train))
@@ -52,6 +54,11 @@ def main() -> None:
     else:
         hours = "no checkpoint yet to read the batch size from"
     print(f"{steps} steps: median {median:.1f} samples/s (p10-p90 {p10:.1f}-{p90:.1f}), {hours}")
+    if batch and total and steps < total:
+        recent = rates[-100:]
+        rate = np.median(recent)
+        print(f"{total - steps} of {total} steps to go: {(total - steps) * batch / rate / 3600:.1f} h at the newest "
+              f"{len(recent)} windows' median {rate:.1f} samples/s")
     for r in val:
         if r["step"] % args.every == 0 or r is val[-1]:
             print(f"val@{r['step']}: {validation_summary(r)}")

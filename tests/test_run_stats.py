@@ -7,9 +7,10 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "run_stats.py"
 
 
-def make_run(folder: Path, rates: list[float], batch: int = 32) -> Path:
+def make_run(folder: Path, rates: list[float], batch: int = 32, steps: int | None = None) -> Path:
     (folder / "checkpoints" / "last").mkdir(parents=True)
-    (folder / "checkpoints" / "last" / "config.json").write_text(json.dumps({"config": {"train": {"batch_size": batch}}}))
+    train = {"batch_size": batch} if steps is None else {"batch_size": batch, "steps": steps}
+    (folder / "checkpoints" / "last" / "config.json").write_text(json.dumps({"config": {"train": train}}))
     lines = [{"step": 10 * (i + 1), "split": "train", "samples_per_s": r} for i, r in enumerate(rates)]
     for step, ce in ((20, 1.5), (30, 1.25), (40, 1.0)):
         lines.append({"step": step, "split": "val", "loss_ce": ce, "motion_error/position_mm": 10 * ce, "accuracy/closedness": 0.5 + ce / 10})
@@ -27,6 +28,18 @@ def test_prints_the_median_rate_its_hours_and_the_chosen_validations(tmp_path):
     assert lines[0] == "50 steps: median 30.0 samples/s (p10-p90 14.0-616.0), 20.9 h of training steps"
     assert lines[1:] == ["val@20: CE 1.500 pos 15.00 mm closedness accuracy 0.650",
                          "val@40: CE 1.000 pos 10.00 mm closedness accuracy 0.600"]  # 30 is not a multiple of 20
+
+
+def test_an_unfinished_run_prints_the_hours_left_at_its_newest_rate(tmp_path):
+    # 110 windows of 10 steps: the first ten at 1 sample/s fall outside the newest 100 (at 36 and 72 samples/s)
+    run = make_run(tmp_path / "run", [1.0] * 10 + [36.0] * 50 + [72.0] * 50, batch=36, steps=2000)
+    out = subprocess.run([sys.executable, str(SCRIPT), run], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    # 900 steps × 36 samples at the median 54 samples/s: 600 s
+    assert out.stdout.splitlines()[1] == "900 of 2000 steps to go: 0.2 h at the newest 100 windows' median 54.0 samples/s"
+    finished = make_run(tmp_path / "finished", [10.0, 20.0], steps=20)
+    out = subprocess.run([sys.executable, str(SCRIPT), finished], capture_output=True, text=True)
+    assert "to go" not in out.stdout
 
 
 def test_a_bcz_run_prints_its_own_losses(tmp_path):
