@@ -305,10 +305,6 @@ class Judge:
         up = matrix_from_quat(orn)[:, 2]
         return float(np.arccos(np.clip(up @ self.progress.initial_up, -1.0, 1.0)))
 
-    def placed_now(self) -> bool:
-        """The third milestone's condition in the current state (used by scripted experts to check themselves)."""
-        return self._placed()
-
     def _placed(self) -> bool:
         s, w, a = self.spec, self.world, self.agent
         c = w.client
