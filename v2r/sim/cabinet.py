@@ -17,7 +17,6 @@ TRAVEL = 0.24  # metres a drawer can slide out
 DEPTH, WIDTH, HEIGHT = 0.30, 0.30, 0.36
 WALL = 0.01
 SLOT_Z = {"bottom": 0.01, "middle": 0.125, "top": 0.24}  # floor of each drawer's slot, cabinet frame
-SLOT_H = 0.11
 FRONT_H = 0.10
 INNER_W = 0.25  # drawer interior width (y)
 INNER_D = 0.26  # drawer interior depth (x)

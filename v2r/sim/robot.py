@@ -31,7 +31,6 @@ REST_POSE = (-0.6, -0.3, 0.0, -2.2, 0.0, 1.9, 0.2)
 # over the drawer handles; the controller blends between the two by where the gripper points.
 REST_FRONT = (0.77, 0.39, 0.78, -1.82, -1.52, 2.47, 0.11)
 WORKSPACE = ((0.12, 0.85), (-0.5, 0.6), (0.004, 0.6))  # the commanded target stays inside this box
-IK_POINTS = 6  # IK solves per control step along the straight line between targets
 
 
 def lowpoly_urdf() -> str:
