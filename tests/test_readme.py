@@ -1,6 +1,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -90,3 +92,17 @@ def test_table_one_is_the_shipped_reports():
         assert cells["overall"] == f"{100 * row['overall']:.1f}%" and int(cells["rollouts"]) == row["trials"]
         shown += 1
     assert shown == 4
+
+
+def test_the_readme_states_the_suite_size(request):
+    """The Layout's test count is the suite's. Only a run of the whole suite (the README's command, or pytest with
+    no path, -k, -m, --lf or --deselect) knows it; any other run skips this."""
+    config = request.config
+    option = config.option
+    whole = (config.args_source == pytest.Config.ArgsSource.TESTPATHS and not option.keyword and not option.markexpr
+             and not option.lf and not option.deselect)
+    if not whole:
+        pytest.skip("only a run of the whole suite counts it")
+    stated = re.search(r"`python -m pytest` \((\d+) tests", (ROOT / "README.md").read_text())
+    assert stated, "the README's Layout no longer says how many tests there are"
+    assert int(stated.group(1)) == len(request.session.items)
