@@ -96,11 +96,12 @@ def test_table_one_is_the_shipped_reports():
 
 def test_the_readme_states_the_suite_size(request):
     """The Layout's test count is the suite's. Only a run of the whole suite (the README's command, or pytest with
-    no path, -k, -m, --lf or --deselect) knows it; any other run skips this."""
+    no path, -k, -m, --lf, --sw, --deselect or --ignore) knows it; any other run skips this."""
     config = request.config
     option = config.option
-    whole = (config.args_source == pytest.Config.ArgsSource.TESTPATHS and not option.keyword and not option.markexpr
-             and not option.lf and not option.deselect)
+    narrowed = (option.keyword, option.markexpr, option.lf, option.stepwise, option.deselect, option.ignore,
+                option.ignore_glob)
+    whole = config.args_source == pytest.Config.ArgsSource.TESTPATHS and not any(narrowed)
     if not whole:
         pytest.skip("only a run of the whole suite counts it")
     stated = re.search(r"`python -m pytest` \((\d+) tests", (ROOT / "README.md").read_text())
